@@ -1,0 +1,56 @@
+"""triplebus runtime: the node loop on Zenoh, typed pub/sub and request/reply, discovery,
+config loading, errors, and a `FakeBus` for unit tests. LLM backends live in
+`triplebus.runtime.llm`; the sandbox's static code check in `triplebus.runtime.codecheck`.
+"""
+
+from triplebus.runtime._bus import Bus, Handler, PeerCallback, Subscription
+from triplebus.runtime._config import (
+    DEFAULT_HUB,
+    BusConfig,
+    NodeConfig,
+    TlsConfig,
+    default_instance,
+    load_config,
+    zenoh_config,
+)
+from triplebus.runtime._fake import FakeBus, FakeNetwork, key_matches
+from triplebus.runtime._node import Node, NodeStats
+from triplebus.runtime.errors import (
+    BusError,
+    ConfigError,
+    DecodeError,
+    NoPeer,
+    PeerLost,
+    RemoteError,
+    RequestError,
+    RequestTimeout,
+    TriplebusError,
+)
+
+__all__ = [
+    "DEFAULT_HUB",
+    "Bus",
+    "BusConfig",
+    "BusError",
+    "ConfigError",
+    "DecodeError",
+    "FakeBus",
+    "FakeNetwork",
+    "Handler",
+    "NoPeer",
+    "Node",
+    "NodeConfig",
+    "NodeStats",
+    "PeerCallback",
+    "PeerLost",
+    "RemoteError",
+    "RequestError",
+    "RequestTimeout",
+    "Subscription",
+    "TlsConfig",
+    "TriplebusError",
+    "default_instance",
+    "key_matches",
+    "load_config",
+    "zenoh_config",
+]

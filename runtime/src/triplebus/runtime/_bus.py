@@ -1,0 +1,230 @@
+"""What a role or service sees of the bus: the `Bus` protocol shared by `Node` and `FakeBus`,
+and the bookkeeping both need (headers, request correlation, peer tables, reply cache).
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import Future
+from typing import Any, Protocol
+
+from triplebus.schemas import Header, Message, RpcError
+from triplebus.schemas.topics import Topic
+
+__all__ = [
+    "Bus",
+    "Handler",
+    "PeerCallback",
+    "PeerTable",
+    "Subscription",
+]
+
+Handler = Callable[[Any], Message | None]
+"""A request handler: typed request in, typed reply out (None: no reply)."""
+
+PeerCallback = Callable[[str, str, bool], None]
+"""Called with (role, instance, alive) when a node joins or leaves."""
+
+
+class Subscription(Protocol):
+    def close(self) -> None: ...
+
+
+class Bus(Protocol):
+    """The interface of `Node` (real Zenoh) and `FakeBus` (in-process, for unit tests)."""
+
+    ns: str
+    role: str
+    instance: str
+
+    def header(self, parent: Message | None = None, episode_id: str | None = None) -> Header: ...
+
+    def publish(self, topic: Topic, msg: Message) -> None: ...
+
+    def subscribe(self, topic: Topic, callback: Callable[[Any], None]) -> Subscription: ...
+
+    def serve(self, handler: Handler, concurrency: int = 1) -> None: ...
+
+    def request(
+        self,
+        role: str,
+        msg: Message,
+        *,
+        timeout: float,
+        instance: str | None = None,
+        failover: int = 0,
+        peer_wait: float = 5.0,
+    ) -> Message: ...
+
+    def peers(self, role: str) -> list[str]: ...
+
+    def wait_for_peers(self, role: str, n: int = 1, timeout: float = 10.0) -> list[str]: ...
+
+    def on_peer(self, callback: PeerCallback) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class HeaderFactory:
+    """Builds headers cheaply: `msg_id` = `<instance>/<seq>`, no uuid per message."""
+
+    __slots__ = ("_counter", "_sender")
+
+    def __init__(self, sender: str) -> None:
+        self._sender = sender
+        self._counter = itertools.count(1)  # next() on a count is atomic under the GIL
+
+    def __call__(self, parent: Message | None = None, episode_id: str | None = None) -> Header:
+        seq = next(self._counter)
+        if parent is not None:
+            ph = parent.header
+            return Header(
+                msg_id=f"{self._sender}/{seq}",
+                episode_id=ph.episode_id if episode_id is None else episode_id,
+                parent_id=ph.msg_id,
+                sender=self._sender,
+                sent_ns=time.time_ns(),
+                seq=seq,
+            )
+        return Header(
+            msg_id=f"{self._sender}/{seq}",
+            episode_id=episode_id or "",
+            sender=self._sender,
+            sent_ns=time.time_ns(),
+            seq=seq,
+        )
+
+
+class PeerTable:
+    """Live instances per role, fed by liveliness events; thread-safe."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Condition()
+        self._alive: dict[str, dict[str, None]] = {}
+        self._callbacks: list[PeerCallback] = []
+        self._rr = itertools.count()
+
+    def update(self, role: str, instance: str, alive: bool) -> bool:
+        """Record a join/leave; returns True when it changed the table."""
+        with self._lock:
+            insts = self._alive.setdefault(role, {})
+            changed = (instance in insts) != alive
+            if alive:
+                insts[instance] = None
+            else:
+                insts.pop(instance, None)
+            self._lock.notify_all()
+            callbacks = list(self._callbacks)
+        if changed:
+            for cb in callbacks:
+                cb(role, instance, alive)
+        return changed
+
+    def add_callback(self, cb: PeerCallback) -> None:
+        with self._lock:
+            self._callbacks.append(cb)
+
+    def peers(self, role: str) -> list[str]:
+        with self._lock:
+            return list(self._alive.get(role, ()))
+
+    def is_alive(self, role: str, instance: str) -> bool:
+        with self._lock:
+            return instance in self._alive.get(role, ())
+
+    def wait(self, role: str, n: int, timeout: float) -> list[str]:
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            while len(self._alive.get(role, ())) < n:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._lock.wait(left)
+            return list(self._alive.get(role, ()))
+
+    def pick(self, role: str, exclude: set[str]) -> str | None:
+        """Round-robin over live instances not in `exclude`."""
+        with self._lock:
+            candidates = [i for i in self._alive.get(role, ()) if i not in exclude]
+            if not candidates:
+                return None
+            return candidates[next(self._rr) % len(candidates)]
+
+
+class Pending:
+    """Requests awaiting replies, by request msg_id."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._by_id: dict[str, tuple[str, str, Future[Message]]] = {}
+
+    def add(self, msg_id: str, role: str, instance: str) -> Future[Message]:
+        fut: Future[Message] = Future()
+        with self._lock:
+            self._by_id[msg_id] = (role, instance, fut)
+        return fut
+
+    def discard(self, msg_id: str) -> None:
+        with self._lock:
+            self._by_id.pop(msg_id, None)
+
+    def resolve(self, reply: Message) -> bool:
+        """Complete the request a reply answers; False if nobody here asked."""
+        with self._lock:
+            entry = self._by_id.pop(reply.header.parent_id, None)
+        if entry is None:
+            return False
+        fut = entry[2]
+        if not fut.done():
+            fut.set_result(reply)
+        return True
+
+    def fail_instance(self, role: str, instance: str, exc_factory: Callable[[], Exception]) -> int:
+        """Fail every request waiting on an instance that just died."""
+        with self._lock:
+            dead = [k for k, (r, i, _) in self._by_id.items() if r == role and i == instance]
+            entries = [self._by_id.pop(k) for k in dead]
+        for _, _, fut in entries:
+            if not fut.done():
+                fut.set_exception(exc_factory())
+        return len(entries)
+
+
+class ReplyCache:
+    """Remembers recent request ids so a re-sent request is answered once, not handled twice."""
+
+    def __init__(self, size: int = 1024) -> None:
+        self._lock = threading.Lock()
+        self._size = size
+        self._seen: OrderedDict[str, Message | None] = OrderedDict()
+
+    def claim(self, msg_id: str) -> tuple[bool, Message | None]:
+        """(True, None) if the request is new and now ours; else (False, cached reply or None)."""
+        with self._lock:
+            if msg_id in self._seen:
+                return False, self._seen[msg_id]
+            self._seen[msg_id] = None
+            while len(self._seen) > self._size:
+                self._seen.popitem(last=False)
+            return True, None
+
+    def store(self, msg_id: str, reply: Message | None) -> None:
+        with self._lock:
+            if msg_id in self._seen:
+                self._seen[msg_id] = reply
+
+
+def error_reply(header: Header, exc: BaseException) -> RpcError:
+    """The typed reply for a handler that raised."""
+    from triplebus.runtime.errors import TriplebusError
+
+    return RpcError(
+        header=header,
+        error_kind=type(exc).__name__,
+        message=str(exc) or repr(exc),
+        retryable=not isinstance(exc, TriplebusError | ValueError | TypeError),
+    )

@@ -1,0 +1,544 @@
+"""`Node`: one process's typed presence on Zenoh.
+
+Threading model: Zenoh delivers samples into a Rust FIFO per subscription; one Python thread
+per subscription pulls from it, decodes with the decoder built once for that topic, and calls
+the callback. Zenoh's own threads therefore never run Python code of ours and never block.
+Request handlers run on a thread pool so a slow handler (an LLM call) never stalls the
+subscription threads, control messages or heartbeats. Callbacks of different subscriptions
+may run concurrently.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from typing import Any
+
+import msgspec
+
+from triplebus.runtime._bus import (
+    Handler,
+    HeaderFactory,
+    PeerCallback,
+    PeerTable,
+    Pending,
+    ReplyCache,
+    error_reply,
+)
+from triplebus.runtime._config import NodeConfig, default_instance, zenoh_config
+from triplebus.runtime.errors import (
+    BusError,
+    DecodeError,
+    NoPeer,
+    PeerLost,
+    RemoteError,
+    RequestTimeout,
+)
+from triplebus.schemas import Event, Header, Message, RpcError, Status, schema_name, topics
+from triplebus.schemas.topics import Topic
+
+__all__ = ["Node", "NodeStats"]
+
+log = logging.getLogger("triplebus.node")
+
+_FIFO_CAPACITY = 65536
+_JOIN_TIMEOUT_S = 5.0
+
+
+class NodeStats(msgspec.Struct, kw_only=True):
+    """Counters a node reports in its heartbeat."""
+
+    received: int = 0
+    published: int = 0
+    dropped_malformed: int = 0
+    callback_errors: int = 0
+    handled: int = 0
+    in_flight: int = 0
+
+
+class _Sub:
+    """One subscription: a Zenoh subscriber with a FIFO and the thread that drains it."""
+
+    def __init__(self, key: str, zsub: Any, on_sample: Callable[[Any], None]) -> None:
+        self.key = key
+        self._sub = zsub
+        self._chan = zsub.handler
+        self._on_sample = on_sample
+        self._closed = False
+        self._thread = threading.Thread(target=self._pump, name=f"sub:{key}", daemon=True)
+        self._thread.start()
+
+    def _pump(self) -> None:
+        import zenoh
+
+        while True:
+            try:
+                sample = self._chan.recv()
+            except zenoh.ZError:
+                return  # channel closed: the subscriber was undeclared
+            self._on_sample(sample)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        import zenoh
+
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+        if threading.current_thread() is not self._thread:
+            self._thread.join(_JOIN_TIMEOUT_S)
+
+
+class Node:
+    """A process on the bus: typed pub/sub, request/reply, liveliness, heartbeat.
+
+    Use as a context manager; `close()` is idempotent and also runs at interpreter exit.
+
+    Args:
+        config: identity and bus settings.
+
+    Raises:
+        BusError: the Zenoh session could not be opened.
+    """
+
+    def __init__(self, config: NodeConfig) -> None:
+        import zenoh
+
+        self.config = config
+        self.ns = config.ns
+        self.role = config.role
+        self.instance = config.instance or default_instance(config.role)
+        self.stats = NodeStats()
+        self.header: Callable[..., Header] = HeaderFactory(self.instance)
+        self._peers = PeerTable()
+        self._pending = Pending()
+        self._replies = ReplyCache()
+        self._publishers: dict[str, Any] = {}
+        self._pub_lock = threading.Lock()
+        self._subs: list[_Sub] = []
+        self._reply_subs: dict[str, _Sub] = {}
+        self._sub_lock = threading.Lock()
+        self._token: Any = None
+        self._executor: ThreadPoolExecutor | None = None
+        self._state = "starting"
+        self._stop = threading.Event()
+        self._closed = False
+        self._close_lock = threading.Lock()
+        self._event_topic = topics.event(self.ns, self.role, self.instance)
+        try:
+            self._session = zenoh.open(zenoh_config(config.bus))
+        except zenoh.ZError as exc:
+            raise BusError(
+                f"could not open a Zenoh session as {config.bus.mode} "
+                f"(listen={config.bus.listen}, connect={config.bus.connect}): {exc}"
+            ) from exc
+        self._bcc = zenoh.CongestionControl.BLOCK
+        alive_key = topics.alive_pattern(self.ns)
+        self._alive_sub = _Sub(
+            alive_key,
+            self._session.liveliness().declare_subscriber(
+                alive_key, history=True, handler=zenoh.handlers.FifoChannel(4096)
+            ),
+            self._on_liveliness_sample,
+        )
+        self._heartbeat: threading.Thread | None = None
+        if config.heartbeat_s > 0:
+            self._heartbeat = threading.Thread(target=self._beat, name="heartbeat", daemon=True)
+            self._heartbeat.start()
+        atexit.register(self.close)
+
+    # --- lifecycle -----------------------------------------------------------------------
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def announce(self) -> None:
+        """Declare this node's liveliness token (idempotent).
+
+        `serve()` calls it after its request subscriber exists, so a peer that sees the token
+        can already be sent requests.
+        """
+        if self._token is None and not self._closed:
+            self._token = self._session.liveliness().declare_token(
+                topics.alive(self.ns, self.role, self.instance)
+            )
+            self._state = "ready"
+
+    def drain(self) -> None:
+        """Stop taking new requests: withdraw the token, refuse new requests as retryable."""
+        self._state = "draining"
+        if self._token is not None:
+            import zenoh
+
+            with contextlib.suppress(zenoh.ZError):
+                self._token.undeclare()
+            self._token = None
+
+    def in_flight(self) -> int:
+        return self.stats.in_flight
+
+    def stop(self) -> None:
+        """Ask `run_forever()` to return (safe from any thread and from signal handlers)."""
+        self._stop.set()
+
+    def run_forever(self, poll: float = 0.5) -> None:
+        """Block until SIGINT/SIGTERM or `stop()`, then close."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda *_: self._stop.set())
+        while not self._stop.wait(poll):
+            pass
+        self.close()
+
+    def close(self) -> None:
+        """Leave the bus: token, subscriptions, handlers (in-flight ones finish), session."""
+        with self._close_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._state = "stopping"
+        self._stop.set()
+        self.drain()
+        if self._heartbeat is not None and threading.current_thread() is not self._heartbeat:
+            self._heartbeat.join(_JOIN_TIMEOUT_S)
+        with self._sub_lock:
+            subs = [*self._subs, *self._reply_subs.values()]
+            self._subs.clear()
+            self._reply_subs.clear()
+        for sub in subs:
+            sub.close()
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+        self._alive_sub.close()
+        with self._pub_lock:
+            self._publishers.clear()
+        import zenoh
+
+        with contextlib.suppress(zenoh.ZError):
+            self._session.close()
+        with contextlib.suppress(ValueError):
+            atexit.unregister(self.close)
+
+    # --- publish / subscribe -------------------------------------------------------------
+
+    def _publisher(self, key: str) -> Any:
+        pub = self._publishers.get(key)
+        if pub is None:
+            with self._pub_lock:
+                pub = self._publishers.get(key)
+                if pub is None:
+                    # BLOCK: requests, results and logs must not be silently dropped.
+                    pub = self._session.declare_publisher(key, congestion_control=self._bcc)
+                    self._publishers[key] = pub
+        return pub
+
+    def publish(self, topic: Topic, msg: Message) -> None:
+        """Encode and publish a message on its topic.
+
+        Raises:
+            TypeError: the message is not of the topic's type.
+        """
+        if not isinstance(msg, topic.type):
+            raise TypeError(
+                f"{type(msg).__name__} cannot be published on {topic.key!r}, "
+                f"which carries {schema_name(topic.type)}"
+            )
+        self._publisher(topic.key).put(msgspec.json.encode(msg))
+        self.stats.published += 1
+
+    def publish_raw(self, key: str, payload: bytes) -> None:
+        """Publish bytes as they are (replay of a log)."""
+        self._publisher(key).put(payload)
+        self.stats.published += 1
+
+    def subscribe(self, topic: Topic, callback: Callable[[Any], None]) -> _Sub:
+        """Deliver every message on `topic.key` (may be a wildcard) to `callback`, decoded.
+
+        Malformed or wrong-type payloads are counted, reported as an `Event` and dropped.
+        """
+        decode = msgspec.json.Decoder(topic.type).decode
+        expected = schema_name(topic.type)
+
+        def on_sample(sample: Any) -> None:
+            self.stats.received += 1
+            payload = sample.payload.to_bytes()
+            try:
+                msg = decode(payload)
+            except msgspec.DecodeError as exc:
+                self._malformed(DecodeError(str(sample.key_expr), expected, str(exc), len(payload)))
+                return
+            self._run_callback(callback, msg, str(sample.key_expr))
+
+        return self._add_sub(topic.key, on_sample)
+
+    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> _Sub:
+        """Deliver (key, payload bytes, receive time ns) of every sample on `key` untouched."""
+
+        def on_sample(sample: Any) -> None:
+            self.stats.received += 1
+            recv_ns = time.time_ns()
+            self._run_callback(
+                lambda s: callback(str(s.key_expr), s.payload.to_bytes(), recv_ns),
+                sample,
+                key,
+            )
+
+        return self._add_sub(key, on_sample)
+
+    def _declare(self, key: str, on_sample: Callable[[Any], None]) -> _Sub:
+        import zenoh
+
+        zsub = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(_FIFO_CAPACITY))
+        return _Sub(key, zsub, on_sample)
+
+    def _add_sub(self, key: str, on_sample: Callable[[Any], None]) -> _Sub:
+        sub = self._declare(key, on_sample)
+        with self._sub_lock:
+            self._subs.append(sub)
+        return sub
+
+    def _run_callback(self, callback: Callable[[Any], None], arg: Any, key: str) -> None:
+        try:
+            callback(arg)
+        except Exception as exc:  # a bad callback must not kill the subscription thread
+            self.stats.callback_errors += 1
+            log.exception("callback for %s failed", key)
+            self._report("callback_error", f"callback for {key} raised {exc!r}", key=key)
+
+    def _malformed(self, err: DecodeError) -> None:
+        self.stats.dropped_malformed += 1
+        log.warning("%s", err)
+        self._report(
+            "malformed_payload", str(err), key=err.key, expected=err.expected, size=err.size
+        )
+
+    def _report(self, kind: str, message: str, level: str = "warning", **detail: Any) -> None:
+        if self._closed:
+            return
+        import zenoh
+
+        try:
+            self.publish(
+                self._event_topic,
+                Event(header=self.header(), level=level, kind=kind, message=message, detail=detail),  # type: ignore[arg-type]
+            )
+        except zenoh.ZError:
+            log.warning("could not publish %s event (session closing?)", kind)
+
+    # --- liveliness ----------------------------------------------------------------------
+
+    def _on_liveliness_sample(self, sample: Any) -> None:
+        import zenoh
+
+        try:
+            _, rest = topics.parse_key(str(sample.key_expr))
+        except ValueError:
+            return
+        if len(rest) != 3 or rest[0] != "alive":
+            return
+        role, instance = rest[1], rest[2]
+        alive = sample.kind == zenoh.SampleKind.PUT
+        self._peers.update(role, instance, alive)
+        if not alive:
+            self._pending.fail_instance(role, instance, lambda: PeerLost(role, instance, "request"))
+
+    def peers(self, role: str) -> list[str]:
+        """Live instances of a role (as seen through liveliness)."""
+        return self._peers.peers(role)
+
+    def wait_for_peers(self, role: str, n: int = 1, timeout: float = 10.0) -> list[str]:
+        """Wait until at least `n` instances of `role` are alive (bounded); returns them."""
+        return self._peers.wait(role, n, timeout)
+
+    def on_peer(self, callback: PeerCallback) -> None:
+        """Call `callback(role, instance, alive)` on every join and leave."""
+        self._peers.add_callback(callback)
+
+    # --- request / reply -----------------------------------------------------------------
+
+    def serve(self, handler: Handler, concurrency: int = 1) -> None:
+        """Answer requests sent to this instance; then announce the node.
+
+        The handler's exceptions become `RpcError` replies; a request re-sent with the same
+        msg_id is answered from the reply cache, never handled twice.
+        """
+        if self.role not in topics.RPC:
+            raise ValueError(f"role {self.role!r} serves no requests")
+        rep_topic = topics.rpc_reply(self.ns, self.role, self.instance)
+        self._executor = ThreadPoolExecutor(concurrency, thread_name_prefix=f"{self.role}-handler")
+        stats_lock = threading.Lock()
+
+        def run(req: Message) -> None:
+            rid = req.header.msg_id
+            try:
+                reply = handler(req)
+            except Exception as exc:  # every failure becomes a typed reply, the node lives on
+                log.exception("handler failed on %s", type(req).__name__)
+                reply = error_reply(self.header(parent=req), exc)
+            finally:
+                with stats_lock:
+                    self.stats.in_flight -= 1
+                    self.stats.handled += 1
+            if reply is not None and reply.header.parent_id != rid:
+                reply = msgspec.structs.replace(
+                    reply, header=msgspec.structs.replace(reply.header, parent_id=rid)
+                )
+            self._replies.store(rid, reply)
+            if reply is not None and not self._closed:
+                self.publish(rep_topic, reply)
+
+        def on_request(req: Message) -> None:
+            fresh, cached = self._replies.claim(req.header.msg_id)
+            if not fresh:
+                if cached is not None:
+                    self.publish(rep_topic, cached)
+                return
+            if self._state != "ready":
+                self.publish(
+                    rep_topic,
+                    RpcError(
+                        header=self.header(parent=req),
+                        error_kind="Draining",
+                        message=f"{self.instance} is {self._state} and takes no new requests",
+                        retryable=True,
+                    ),
+                )
+                return
+            with stats_lock:
+                self.stats.in_flight += 1
+            assert self._executor is not None
+            self._executor.submit(run, req)
+
+        self.subscribe(topics.rpc_request(self.ns, self.role, self.instance), on_request)
+        self.announce()
+
+    def _reply_sub(self, role: str) -> None:
+        with self._sub_lock:
+            if role in self._reply_subs:
+                return
+            topic = topics.rpc_reply_pattern(self.ns, role)
+            decode = msgspec.json.Decoder(topic.type).decode
+            expected = schema_name(topic.type)
+
+            def on_sample(sample: Any) -> None:
+                payload = sample.payload.to_bytes()
+                try:
+                    reply = decode(payload)
+                except msgspec.DecodeError as exc:
+                    self._malformed(
+                        DecodeError(str(sample.key_expr), expected, str(exc), len(payload))
+                    )
+                    return
+                self._pending.resolve(reply)
+
+            self._reply_subs[role] = self._declare(topic.key, on_sample)
+
+    def request(
+        self,
+        role: str,
+        msg: Message,
+        *,
+        timeout: float,
+        instance: str | None = None,
+        failover: int = 0,
+        peer_wait: float = 5.0,
+    ) -> Message:
+        """Send a request to one instance of `role` and wait for its reply.
+
+        Args:
+            role: the serving role.
+            msg: the request (its `header.msg_id` correlates the reply).
+            timeout: seconds to wait for the reply of one attempt.
+            instance: a specific instance; default: round-robin over live ones.
+            failover: how many other instances to try when the asked one dies or drains.
+            peer_wait: seconds to wait for a live instance when there is none.
+
+        Raises:
+            NoPeer: no live instance (within `peer_wait`).
+            RequestTimeout: no reply within `timeout`.
+            PeerLost: the instance died and no failover attempt was left.
+            RemoteError: the instance replied with an `RpcError`.
+        """
+        self._reply_sub(role)
+        tried: set[str] = set()
+        attempt = 0
+        while True:
+            inst = instance or self._pick(role, tried, peer_wait)
+            rid = msg.header.msg_id
+            fut = self._pending.add(rid, role, inst)
+            if instance is None and not self._peers.is_alive(role, inst):
+                self._pending.discard(rid)
+                tried.add(inst)
+                continue
+            self.publish(topics.rpc_request(self.ns, role, inst), msg)
+            try:
+                reply = fut.result(timeout)
+            except FutureTimeout:
+                self._pending.discard(rid)
+                raise RequestTimeout(role, inst, type(msg).__name__, timeout) from None
+            except PeerLost:
+                tried.add(inst)
+                if instance is not None or attempt >= failover:
+                    raise PeerLost(role, inst, type(msg).__name__) from None
+                attempt += 1
+                self._report("failover", f"{role}/{inst} died on {rid}; trying another", "info")
+                continue
+            if isinstance(reply, RpcError):
+                if reply.error_kind == "Draining" and instance is None and attempt < failover:
+                    tried.add(inst)
+                    attempt += 1
+                    continue
+                raise RemoteError(role, inst, reply.error_kind, reply.message, reply.retryable)
+            return reply
+
+    def _pick(self, role: str, tried: set[str], peer_wait: float) -> str:
+        inst = self._peers.pick(role, tried)
+        if inst is None:
+            deadline = time.monotonic() + peer_wait
+            while inst is None and time.monotonic() < deadline:
+                self._peers.wait(role, len(tried) + 1, deadline - time.monotonic())
+                inst = self._peers.pick(role, tried)
+        if inst is None:
+            raise NoPeer(role, peer_wait)
+        return inst
+
+    # --- heartbeat -----------------------------------------------------------------------
+
+    def _beat(self) -> None:
+        topic = topics.status(self.ns, self.role, self.instance)
+        import zenoh
+
+        while not self._stop.wait(self.config.heartbeat_s):
+            if self._state == "starting":
+                continue
+            s = self.stats
+            try:
+                self.publish(
+                    topic,
+                    Status(
+                        header=self.header(),
+                        role=self.role,
+                        instance=self.instance,
+                        state=self._state,  # type: ignore[arg-type]
+                        in_flight=s.in_flight,
+                        handled=s.handled,
+                        dropped=s.dropped_malformed,
+                    ),
+                )
+            except zenoh.ZError:
+                return
