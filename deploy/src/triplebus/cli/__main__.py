@@ -1,0 +1,5 @@
+import sys
+
+from triplebus.cli import main
+
+sys.exit(main())

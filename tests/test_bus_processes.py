@@ -1,0 +1,125 @@
+"""Real Zenoh between real processes: peer-to-peer, through a router, timeouts, death, garbage."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+from busproc import Proc, free_port, jline, peer
+
+from triplebus.runtime import BusConfig, Node, NodeConfig, PeerLost, RequestTimeout
+from triplebus.schemas import Event, ExecuteRequest, ExecuteResult, topics
+
+
+@pytest.fixture
+def procs() -> Iterator[list[Proc]]:
+    started: list[Proc] = []
+    yield started
+    for p in started:
+        p.stop()
+
+
+def hub(port: int) -> BusConfig:
+    return BusConfig(listen=[f"tcp/127.0.0.1:{port}"], connect=[])
+
+
+def spoke(port: int) -> BusConfig:
+    return BusConfig(connect=[f"tcp/127.0.0.1:{port}"])
+
+
+def test_peers_exchange_typed_messages_and_requests(procs: list[Proc]) -> None:
+    port = free_port()
+    with Node(NodeConfig(role="cli", ns="t", bus=hub(port), heartbeat_s=0)) as me:
+        procs.append(peer("serve", "sim", "w1", spoke(port)))
+        procs.append(peer("listen", "recorder", "r1", spoke(port)))
+        for p in procs:
+            p.expect("READY")
+        assert me.wait_for_peers("sim", 1, 15) == ["w1"]
+        assert me.wait_for_peers("recorder", 1, 15) == ["r1"]
+        # The listener (a third process) sees the sim's heartbeats: peers meshed by gossip.
+        line = procs[1].expect('"status": "w1"')
+        assert jline(line)["seq"] >= 1
+        req = ExecuteRequest(header=me.header(episode_id="ep-7"), code="pri.reset_robot()")
+        rep = me.request("sim", req, timeout=10)
+        assert isinstance(rep, ExecuteResult) and rep.worker == "w1"
+        assert rep.header.parent_id == req.header.msg_id and rep.header.episode_id == "ep-7"
+        procs[0].expect(req.header.msg_id)
+
+
+def test_clients_through_a_router_process(procs: list[Proc]) -> None:
+    port = free_port()
+    router = Proc([sys.executable, "-m", "triplebus.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"])
+    procs.append(router)
+    router.expect("listening on")
+    client = BusConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+    procs.append(peer("serve", "sim", "w1", client))
+    procs[-1].expect("READY")
+    with Node(NodeConfig(role="cli", ns="t", bus=client, heartbeat_s=0)) as me:
+        assert me.wait_for_peers("sim", 1, 15) == ["w1"]
+        rep = me.request("sim", ExecuteRequest(header=me.header(), code="x = 1"), timeout=10)
+        assert isinstance(rep, ExecuteResult) and rep.ok
+
+
+def test_request_timeout_fires_and_late_reply_is_ignored(procs: list[Proc]) -> None:
+    port = free_port()
+    with Node(NodeConfig(role="cli", ns="t", bus=hub(port), heartbeat_s=0)) as me:
+        procs.append(peer("serve", "sim", "w1", spoke(port)))
+        procs[0].expect("READY")
+        me.wait_for_peers("sim", 1, 15)
+        with pytest.raises(RequestTimeout, match="no reply from sim/w1"):
+            me.request("sim", ExecuteRequest(header=me.header(), code="sleep:1.5"), timeout=0.3)
+        # The node still works after the timeout and the late reply.
+        rep = me.request("sim", ExecuteRequest(header=me.header(), code="ok"), timeout=10)
+        assert isinstance(rep, ExecuteResult)
+
+
+def test_killed_process_is_detected_through_liveliness_and_fails_pending(procs: list[Proc]) -> None:
+    port = free_port()
+    with Node(NodeConfig(role="cli", ns="t", bus=hub(port), heartbeat_s=0)) as me:
+        victim = peer("serve", "sim", "w1", spoke(port))
+        procs.append(victim)
+        victim.expect("READY")
+        me.wait_for_peers("sim", 1, 15)
+        left = threading.Event()
+        me.on_peer(lambda role, inst, alive: left.set() if (role, inst, alive) == ("sim", "w1", False) else None)
+        errors: list[BaseException] = []
+
+        def ask() -> None:
+            try:
+                me.request("sim", ExecuteRequest(header=me.header(), code="sleep:30"), timeout=60)
+            except BaseException as exc:  # collected for the assertion below
+                errors.append(exc)
+
+        t = threading.Thread(target=ask)
+        t.start()
+        time.sleep(0.2)  # the request is in flight (no readiness signal exists for "mid-handler")
+        victim.kill9()
+        assert left.wait(2.0), "kill -9 not detected through liveliness within 2 s"
+        t.join(5)
+        assert errors and isinstance(errors[0], PeerLost)
+        assert me.peers("sim") == []
+
+
+def test_malformed_payload_does_not_kill_the_receiver(procs: list[Proc]) -> None:
+    port = free_port()
+    with Node(NodeConfig(role="cli", ns="t", bus=hub(port), heartbeat_s=0)) as me:
+        procs.append(peer("serve", "sim", "w1", spoke(port)))
+        procs[0].expect("READY")
+        me.wait_for_peers("sim", 1, 15)
+        events: list[Event] = []
+        got = threading.Event()
+        me.subscribe(topics.event("t", "sim", "w1"), lambda e: (events.append(e), got.set()))
+        key = topics.rpc_request("t", "sim", "w1").key
+        time.sleep(0.2)  # subscription declaration reaches the sim before the garbage does
+        for garbage in (b"\xff\xfe", b"{}", b'{"type":"ExecuteRequest"}', b"[1,2,3]"):
+            me.publish_raw(key, garbage)
+        assert got.wait(10)
+        deadline = time.monotonic() + 10
+        while len(events) < 4 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert {e.kind for e in events} == {"malformed_payload"} and len(events) == 4
+        rep = me.request("sim", ExecuteRequest(header=me.header(), code="still alive"), timeout=10)
+        assert isinstance(rep, ExecuteResult)
