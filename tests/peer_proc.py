@@ -2,6 +2,7 @@
 
     python peer_proc.py serve ROLE INSTANCE BUS_JSON     answer ExecuteRequests ("sleep:S" sleeps)
     python peer_proc.py listen ROLE INSTANCE BUS_JSON    print every Status on the namespace
+    python peer_proc.py ask ROLE INSTANCE BUS_JSON       ask one sim for an ExecuteResult, print it
 
 It prints READY once it is on the bus, then one JSON line per event, and exits on stdin EOF
 or SIGTERM.
@@ -43,6 +44,14 @@ def main() -> None:
             lambda s: out({"status": s.instance, "seq": s.header.seq}),
         )
         node.announce()
+    elif mode == "ask":
+        node.announce()
+        node.wait_for_peers("sim", 1, 20)
+        rep = node.request("sim", ExecuteRequest(header=node.header(), code="x = 1"), timeout=10)
+        assert isinstance(rep, ExecuteResult)
+        out({"reply_from": rep.worker, "ok": rep.ok})
+        node.close()
+        return
     print("READY", flush=True)
     # stdin EOF = stop (the test closes our stdin); a thread so SIGTERM also works.
     threading.Thread(target=lambda: (sys.stdin.read(), node.stop()), daemon=True).start()
