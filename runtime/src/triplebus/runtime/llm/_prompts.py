@@ -345,15 +345,15 @@ def render_apis(apis: Sequence[ApiDef], *, with_source: bool = True) -> str:
     An entry of `apis` with a built-in's name replaces that built-in's description.
     """
     builtins, learned = _merge_apis(apis)
-    lines = ["Robot API (built in; call as pri.<name>):"]
+    lines = ["Robot API, built in (each called as pri.<name>):"]
     for a in builtins:
         lines.append(f"- pri.{a.signature}")
         lines.append(f"  {a.doc}")
     if learned:
         lines.append("")
-        lines.append("Learned APIs (plain Python functions built from the ones above):")
+        lines.append("Learned APIs, built from the ones above (also called as pri.<name>):")
         for a in learned:
-            lines.append(f"- {a.signature}")
+            lines.append(f"- pri.{a.signature}")
             lines.append(f"  {a.doc}")
             if with_source and a.source.strip():
                 lines.append("```python")
