@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import msgspec
-
 from triplebus.schemas import ChatMessage, Message
 
 __all__ = ["LLMBackend", "LLMCall", "LLMReply"]
