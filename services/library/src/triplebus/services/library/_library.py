@@ -433,6 +433,39 @@ class Library:
             self._apis.append(api)
         self._version = change.version
 
+    def add_many(self, demos: Sequence[Demonstration], *, reason: str = "import") -> Change:
+        """Add several demonstrations as one version, with no delete-by-similarity.
+
+        For bulk imports and benchmarks; each demonstration passes the same code check as
+        `append`.
+
+        Raises:
+            DemoRejected, DuplicateDemo, BadRequest: as for `append`.
+        """
+        with self._lock:
+            builtin, learned = self._api_names()
+            vetted: list[Demonstration] = []
+            ids = set(self._index)
+            for demo in demos:
+                v = self._vet_demo(demo, builtin, learned)
+                if v is None:
+                    continue
+                if v.id in ids:
+                    raise DuplicateDemo(v.id)
+                ids.add(v.id)
+                vetted.append(v)
+            if not vetted:
+                return Change(self._version, [], [], "no-op: already in the library")
+            vecs = self.embedder.encode([d.task for d in vetted])
+            change = self.store.commit(
+                reason, add_demos=[(d, v, self.embedder.name) for d, v in zip(vetted, vecs, strict=True)]
+            )
+            self._demos.extend(vetted)
+            self._matrix = np.vstack([self._matrix, vecs])
+            self._index = {d.id: i for i, d in enumerate(self._demos)}
+            self._version = change.version
+            return change
+
     def delete(self, demo_id: str) -> Change:
         """Delete one demonstration (a new version).
 
