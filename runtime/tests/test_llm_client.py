@@ -15,7 +15,9 @@ from triplebus.runtime.llm import (
     LLMMalformedResponse,
     LLMReply,
     LLMTimeout,
+    OpenAIBackend,
     ReplayBackend,
+    make_backend,
     parse_critic,
     prompt_version,
 )
@@ -249,3 +251,18 @@ def test_concurrent_calls_and_swaps() -> None:
     assert not errors
     assert client.in_flight == 0
     assert [m for m, b in factory.built.items() if not b.closed] == ["m10"]
+
+
+def test_default_factory_builds_the_configured_backend() -> None:
+    with LLMClient(model("served")) as client:
+        assert isinstance(client.backend, OpenAIBackend)
+        assert client.backend.model == "served"
+
+
+def test_rules_backend_is_built_lazily_by_make_backend() -> None:
+    pytest.importorskip("triplebus.runtime.llm._rules")
+    import triplebus.runtime.llm as llm
+
+    backend = make_backend(ModelConfig())
+    assert backend.name == "rules"
+    assert isinstance(backend, llm.RulesBackend)
