@@ -215,6 +215,11 @@ def test_swap_returns_previous_config_and_closes_idle_backend() -> None:
     client.close()
     assert factory.built["b"].closed
     client.close()  # idempotent
+    with pytest.raises(LLMConfigError, match="closed"):
+        client.complete(call("late"))
+    with pytest.raises(LLMConfigError, match="closed"):
+        client.swap(model("c"))
+    assert factory.built["c"].closed  # the backend built for the refused swap is released
 
 
 def test_failed_swap_keeps_the_old_backend() -> None:

@@ -24,7 +24,7 @@ from types import TracebackType
 from typing import Any, Protocol, runtime_checkable
 
 import msgspec
-from triplebus.runtime.llm._errors import LLMMalformedResponse
+from triplebus.runtime.llm._errors import LLMConfigError, LLMMalformedResponse
 from triplebus.runtime.llm._factory import make_backend
 from triplebus.runtime.llm._prompts import build_call, prompt_version, role_for_request
 from triplebus.runtime.llm._secrets import LLMSecrets
@@ -153,9 +153,17 @@ class LLMClient:
         """Run `call` on the current backend, report it to `on_exchange`, return the reply.
 
         Raises:
+            LLMConfigError: the client was closed.
             LLMError: whatever the backend raised (after the failure was reported).
         """
         with self._lock:
+            if self._closed:
+                raise LLMConfigError(
+                    f"LLM client of role {self.role or call.role!r} is closed",
+                    expected="an open client",
+                    got="a call after close()",
+                    hint="Build a new LLMClient; a closed one has released its backend.",
+                )
             slot = self._slot
             slot.in_flight += 1
         pv = self._prompt_version if prompt_version is None else prompt_version
@@ -220,9 +228,19 @@ class LLMClient:
         backend = self._factory(cfg)
         new = _Slot(cfg, backend)
         with self._lock:
-            old, self._slot = self._slot, new
-            old.retired = True
-            n = old.in_flight
+            closed = self._closed
+            if not closed:
+                old, self._slot = self._slot, new
+                old.retired = True
+                n = old.in_flight
+        if closed:
+            _close(backend)
+            raise LLMConfigError(
+                f"LLM client of role {self.role!r} is closed",
+                expected="an open client",
+                got=f"a swap to {cfg.backend}/{cfg.model} after close()",
+                hint="Build a new LLMClient instead.",
+            )
         if n == 0:
             _close(old.backend)
         return SwapResult(previous=old.cfg, current=cfg, in_flight_on_previous=n)
