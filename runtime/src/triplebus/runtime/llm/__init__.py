@@ -3,12 +3,15 @@
 Backends (all satisfy `LLMBackend`):
     `OpenAIBackend`  any OpenAI-compatible chat endpoint (vLLM, SGLang, llama.cpp, Ollama)
     `ReplayBackend`  answers from recorded `LLMExchange` messages (MCAP log)
-    `RulesBackend`   deterministic planner without a model (built by `make_backend`)
+    `RulesBackend`   deterministic planner without a model (built by `make_backend`;
+                     `triplebus.runtime.llm.RulesBackend` imports it on first access)
 
 A role builds an `LLMClient` from its `ModelConfig`, calls `client.ask(request)` and parses
 `reply.text` with the matching `parse_*` function; every call reaches its `on_exchange`
 callback as an `ExchangeRecord` to publish as an `LLMExchange`.
 """
+
+from typing import Any
 
 from triplebus.runtime.llm._api_docs import BUILTIN_APIS, ENCAPSULATED_APIS, builtin_apis
 from triplebus.runtime.llm._client import (
@@ -102,7 +105,7 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> object:
+def __getattr__(name: str) -> Any:
     # RulesBackend lives in a module of its own that roles running a model never load.
     if name == "RulesBackend":
         from triplebus.runtime.llm._rules import RulesBackend
