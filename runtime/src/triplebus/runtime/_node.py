@@ -386,21 +386,24 @@ class Node:
         def run(req: Message) -> None:
             rid = req.header.msg_id
             try:
-                reply = handler(req)
-            except Exception as exc:  # every failure becomes a typed reply, the node lives on
-                log.exception("handler failed on %s", type(req).__name__)
-                reply = error_reply(self.header(parent=req), exc)
+                try:
+                    reply = handler(req)
+                except Exception as exc:  # every failure becomes a typed reply, the node lives on
+                    log.exception("handler failed on %s", type(req).__name__)
+                    reply = error_reply(self.header(parent=req), exc)
+                if reply is not None and reply.header.parent_id != rid:
+                    reply = msgspec.structs.replace(
+                        reply, header=msgspec.structs.replace(reply.header, parent_id=rid)
+                    )
+                self._replies.store(rid, reply)
+                if reply is not None and not self._closed:
+                    self.publish(rep_topic, reply)
             finally:
+                # Counted down only after the reply is out, so a drained node that waits for
+                # in_flight == 0 before leaving never drops a reply.
                 with stats_lock:
                     self.stats.in_flight -= 1
                     self.stats.handled += 1
-            if reply is not None and reply.header.parent_id != rid:
-                reply = msgspec.structs.replace(
-                    reply, header=msgspec.structs.replace(reply.header, parent_id=rid)
-                )
-            self._replies.store(rid, reply)
-            if reply is not None and not self._closed:
-                self.publish(rep_topic, reply)
 
         def on_request(req: Message) -> None:
             fresh, cached = self._replies.claim(req.header.msg_id)

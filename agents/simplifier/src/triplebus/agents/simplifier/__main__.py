@@ -1,0 +1,5 @@
+import sys
+
+from triplebus.agents.simplifier import main
+
+sys.exit(main())

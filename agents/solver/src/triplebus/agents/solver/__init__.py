@@ -1,0 +1,74 @@
+"""Solver role: scene + API docs + retrieved demonstrations + minimal tasks -> policy code.
+
+Code that the static check refuses is sent back to the model with the check's message, a
+bounded number of times, before the solver answers; execution feedback (errors raised in the
+simulator) comes back from the supervisor as a new `SolveRequest` with `feedback`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import msgspec
+
+from triplebus.runtime import Bus, Node
+from triplebus.runtime.codecheck import check_code
+from triplebus.runtime.llm import BUILTIN_APIS, LLMClient, parse_solver
+from triplebus.runtime.service import LLMRole, LLMRoleConfig, run_service
+from triplebus.schemas import SolveRequest, SolveResult
+
+__all__ = ["Solver", "SolverConfig", "main"]
+
+
+class SolverConfig(LLMRoleConfig, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Config of a solver process.
+
+    Attributes:
+        check_attempts: generations allowed per request while the static check refuses code.
+    """
+
+    check_attempts: int = 2
+
+
+class Solver:
+    """Pure handler: `SolveRequest` in, `SolveResult` out (code already statically checked)."""
+
+    def __init__(
+        self, bus: Bus, client: LLMClient, prompt_version: str = "v1", check_attempts: int = 2
+    ) -> None:
+        self.bus, self.client = bus, client
+        self.prompt_version, self.check_attempts = prompt_version, max(1, check_attempts)
+
+    def handle(self, req: SolveRequest) -> SolveResult:
+        api_names = {a.name for a in BUILTIN_APIS} | {a.name for a in req.apis}
+        current = req
+        for attempt in range(self.check_attempts):
+            reply = self.client.ask(current, version=self.prompt_version)
+            answer = parse_solver(reply.text)
+            violations = check_code(answer.code, api_names=api_names)
+            if not violations or attempt == self.check_attempts - 1:
+                break
+            # Feed the refusal back like an execution error, keeping the original request.
+            current = msgspec.structs.replace(
+                req,
+                previous_code=answer.code,
+                feedback="The static check refused the code: "
+                + "; ".join(str(v) for v in violations),
+                attempt=req.attempt,
+            )
+        return SolveResult(
+            header=self.bus.header(parent=req),
+            code=answer.code,
+            thought=answer.thought,
+            model=f"{reply.backend}:{reply.model}",
+        )
+
+
+def _build(cfg: SolverConfig, node: Node) -> object:
+    role = LLMRole(node, cfg, "solver")
+    return Solver(node, role.client, cfg.prompt_version, cfg.check_attempts).handle
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`triplebus-solver --config FILE.toml [--set path=value ...]`."""
+    return run_service("triplebus-solver", "solver", SolverConfig, _build, argv)  # type: ignore[arg-type]

@@ -1,0 +1,5 @@
+import sys
+
+from triplebus.agents.solver import main
+
+sys.exit(main())

@@ -1,0 +1,5 @@
+import sys
+
+from triplebus.agents.summarizer import main
+
+sys.exit(main())

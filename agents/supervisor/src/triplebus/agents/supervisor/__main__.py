@@ -1,0 +1,5 @@
+import sys
+
+from triplebus.agents.supervisor import main
+
+sys.exit(main())

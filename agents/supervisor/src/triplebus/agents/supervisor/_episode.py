@@ -1,0 +1,394 @@
+"""The episode state machine: observe → simplify → retrieve → (solve → execute)* → score →
+summarize → verify → learn. Every step is a request over the bus with its own timeout;
+a dead instance is replaced through failover; any failure ends the episode with a typed
+outcome instead of an exception.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import defaultdict
+from typing import Any, Literal
+
+import msgspec
+
+from triplebus.runtime import Bus, NodeConfig, RequestError, TriplebusError
+from triplebus.runtime.codecheck import check_api_source, check_code
+from triplebus.runtime.llm import BUILTIN_APIS
+from triplebus.runtime.scoring import score, to_goal
+from triplebus.schemas import (
+    ApiDef,
+    CameraFrame,
+    CritiqueRequest,
+    CritiqueResult,
+    EpisodeResult,
+    ExecuteRequest,
+    ExecuteResult,
+    LibraryAppend,
+    LibraryUpdate,
+    LLMExchange,
+    Message,
+    ObserveRequest,
+    PerceiveRequest,
+    RenderRequest,
+    RetrieveRequest,
+    RetrieveResult,
+    SceneObservation,
+    SimplifyRequest,
+    SimplifyResult,
+    SkillProposal,
+    SkillVerdict,
+    SolveRequest,
+    SolveResult,
+    SummarizeRequest,
+    TaskSubmission,
+    WorldState,
+    topics,
+)
+
+__all__ = ["METHODS", "Method", "StageTimeouts", "Supervisor", "SupervisorConfig"]
+
+log = logging.getLogger("triplebus.supervisor")
+
+
+class Method(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Which stages a pipeline runs (the method and its ablations)."""
+
+    simplify: bool = True
+    retrieve: bool = True
+    feedback: bool = True
+    summarize: bool = True
+    solver_prompt: str = ""  # "" = the solver's configured prompt version
+
+
+METHODS: dict[str, Method] = {
+    "triple-s": Method(),
+    "no-simplifier": Method(simplify=False),
+    "no-summarizer": Method(summarize=False),
+    "no-feedback": Method(feedback=False),
+}
+
+
+class StageTimeouts(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Seconds per request of each stage."""
+
+    observe: float = 30.0
+    perceive: float = 30.0
+    simplify: float = 120.0
+    retrieve: float = 30.0
+    solve: float = 180.0
+    execute: float = 120.0
+    summarize: float = 120.0
+    critic: float = 120.0
+    learn: float = 30.0
+
+
+class SupervisorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Config of a supervisor process.
+
+    Attributes:
+        concurrency: episodes run in parallel.
+        max_attempts: solver attempts per episode when execution fails (feedback loop).
+        k: demonstrations retrieved per minimal task.
+        metric: the success metric (published L1 or the paper's Eq. 4 L2).
+        success_eps: success threshold of the error.
+        perception: take the scene from the perception service instead of ground truth
+            (a submission can also ask for it).
+        learn: run the Summary stage after a successful episode.
+        learn_unscored: also learn from episodes without a known goal that executed
+            cleanly (the verification still has to reproduce their final state).
+        critic: ask the summarizer's critic prompt before accepting a skill.
+        reproduce_eps: how close re-execution of a proposed skill must land to the
+            original final state (same metric).
+        failover: other instances tried when the asked one dies or drains.
+    """
+
+    node: NodeConfig = msgspec.field(default_factory=lambda: NodeConfig(role="supervisor"))
+    concurrency: int = 2
+    max_attempts: int = 3
+    k: int = 3
+    metric: Literal["l1", "l2"] = "l1"
+    success_eps: float = 0.05
+    perception: bool = False
+    learn: bool = True
+    learn_unscored: bool = True
+    critic: bool = False
+    reproduce_eps: float = 0.05
+    failover: int = 2
+    timeouts: StageTimeouts = msgspec.field(default_factory=StageTimeouts)
+
+
+class _Abort(Exception):
+    """Ends an episode early with an outcome (internal control flow)."""
+
+    def __init__(self, outcome: str, error: str) -> None:
+        super().__init__(error)
+        self.outcome, self.error = outcome, error
+
+
+class _Episode:
+    """Mutable bookkeeping of one running episode."""
+
+    def __init__(self, sub: TaskSubmission, episode_id: str) -> None:
+        self.sub = sub
+        self.id = episode_id
+        self.start = time.monotonic()
+        self.stages: dict[str, float] = defaultdict(float)
+        self.last: Message = sub
+        self.models: dict[str, str] = {}
+        self.tasks: list[str] = []
+        self.code = ""
+        self.attempts = 0
+        self.exe: ExecuteResult | None = None
+        self.learned: list[str] = []
+        self.library_version = 0
+
+    def left(self) -> float:
+        return self.sub.timeout_s - (time.monotonic() - self.start)
+
+
+class Supervisor:
+    """Owns episodes. `handle(TaskSubmission) -> EpisodeResult` is the pure handler."""
+
+    def __init__(self, bus: Bus, cfg: SupervisorConfig) -> None:
+        self.bus, self.cfg = bus, cfg
+        self._llm_lock = threading.Lock()
+        self._llm_latency: dict[str, float] = defaultdict(float)
+        self._builtin = [a.name for a in BUILTIN_APIS]
+        bus.subscribe(topics.Topic(f"triplebus/{bus.ns}/llm/**", LLMExchange), self._on_llm)
+
+    # --- bookkeeping ---------------------------------------------------------------------
+
+    def _on_llm(self, ex: LLMExchange) -> None:
+        if ex.header.episode_id:
+            with self._llm_lock:
+                self._llm_latency[ex.header.episode_id] += ex.latency_s
+
+    def _ask(self, ep: _Episode, stage: str, role: str, msg: Message, timeout: float) -> Message:
+        """One stage request, timed, bounded by the episode's remaining time."""
+        left = ep.left()
+        if left <= 0:
+            raise _Abort("timeout", f"episode exceeded {ep.sub.timeout_s} s before {stage}")
+        t0 = time.monotonic()
+        try:
+            reply = self.bus.request(role, msg, timeout=min(timeout, left), failover=self.cfg.failover)
+        except RequestError as exc:
+            raise _Abort("timeout" if "no reply" in str(exc) else "error", f"{stage}: {exc}") from exc
+        finally:
+            ep.stages[stage] += time.monotonic() - t0
+        ep.last = reply
+        return reply
+
+    def _h(self, ep: _Episode) -> Any:
+        return self.bus.header(parent=ep.last, episode_id=ep.id)
+
+    # --- the episode ---------------------------------------------------------------------
+
+    def handle(self, sub: TaskSubmission) -> EpisodeResult:
+        ep = _Episode(sub, sub.header.episode_id or sub.header.msg_id)
+        method = METHODS.get(sub.method)
+        outcome, error, sc, sc2 = "error", "", None, None
+        try:
+            if method is None:
+                raise _Abort("error", f"unknown method {sub.method!r}; known: {sorted(METHODS)}")
+            scene = self._observe(ep)
+            ep.tasks = self._simplify(ep, scene) if method.simplify else [sub.instruction]
+            demos, apis = self._retrieve(ep) if method.retrieve else ([], [])
+            self._solve_and_execute(ep, scene, demos, apis, method)
+            outcome, error, sc, sc2 = self._judge(ep)
+            if method.summarize and sub.learn and self.cfg.learn and self._may_learn(ep, outcome):
+                self._learn(ep, apis)
+        except _Abort as stop:
+            outcome, error = stop.outcome, stop.error
+        except TriplebusError as exc:  # a typed failure anywhere ends the episode, not the process
+            outcome, error = "error", f"{type(exc).__name__}: {exc}"
+        ep.stages["total"] = time.monotonic() - ep.start
+        with self._llm_lock:
+            llm = self._llm_latency.pop(ep.id, 0.0)
+        exe = ep.exe
+        result = EpisodeResult(
+            header=self._h(ep),
+            task_id=sub.task_id,
+            instruction=sub.instruction,
+            outcome=outcome,  # type: ignore[arg-type]
+            score=sc,
+            score_l2=sc2,
+            tasks=ep.tasks,
+            code=ep.code,
+            attempts=ep.attempts,
+            executed_ok=bool(exe and exe.ok),
+            error=error,
+            final_state=exe.final_state if exe else None,
+            stage_latency_s=dict(ep.stages),
+            llm_latency_s=llm,
+            library_version=ep.library_version,
+            learned=ep.learned,
+            models=ep.models,
+        )
+        self.bus.publish(topics.episode_result(self.bus.ns), result)
+        return result
+
+    def _observe(self, ep: _Episode) -> SceneObservation:
+        sub, t = ep.sub, self.cfg.timeouts
+        if sub.perception or self.cfg.perception:
+            frame = self._ask(ep, "observe", "sim", RenderRequest(header=self._h(ep)), t.observe)
+            if not isinstance(frame, CameraFrame):
+                raise _Abort("error", f"sim answered {type(frame).__name__} to RenderRequest")
+            obs = self._ask(ep, "perceive", "perception",
+                            PerceiveRequest(header=self._h(ep), frame=frame, scene=sub.scene), t.perceive)
+        else:
+            obs = self._ask(ep, "observe", "sim", ObserveRequest(header=self._h(ep), scene=sub.scene), t.observe)
+        if not isinstance(obs, SceneObservation):
+            raise _Abort("error", f"expected a SceneObservation, got {type(obs).__name__}")
+        return obs
+
+    def _simplify(self, ep: _Episode, scene: SceneObservation) -> list[str]:
+        req = SimplifyRequest(header=self._h(ep), instruction=ep.sub.instruction, scene=scene)
+        res = self._ask(ep, "simplify", "simplifier", req, self.cfg.timeouts.simplify)
+        assert isinstance(res, SimplifyResult)
+        ep.models["simplifier"] = res.model
+        tasks = list(res.tasks)
+        if res.cannot and not tasks:
+            tasks = [f"report: {res.cannot}"]
+        # Unresolved parts travel verbatim, so the solver can still try or report them.
+        return tasks + [f"(unresolved) {u}" for u in res.unresolved]
+
+    def _retrieve(self, ep: _Episode) -> tuple[list[Any], list[ApiDef]]:
+        req = RetrieveRequest(header=self._h(ep), queries=ep.tasks, k=self.cfg.k)
+        res = self._ask(ep, "retrieve", "library", req, self.cfg.timeouts.retrieve)
+        assert isinstance(res, RetrieveResult)
+        ep.library_version = res.library_version
+        return list(res.demos), [a for a in res.apis if not a.builtin]
+
+    def _solve_and_execute(self, ep: _Episode, scene: SceneObservation, demos: list[Any],
+                           apis: list[ApiDef], method: Method) -> None:
+        t = self.cfg.timeouts
+        attempts = self.cfg.max_attempts if method.feedback else 1
+        previous, feedback = "", ""
+        for attempt in range(1, attempts + 1):
+            ep.attempts = attempt
+            req = SolveRequest(header=self._h(ep), instruction=ep.sub.instruction, tasks=ep.tasks,
+                               scene=scene, demos=demos, apis=apis, attempt=attempt,
+                               previous_code=previous, feedback=feedback)
+            sol = self._ask(ep, "solve", "solver", req, t.solve)
+            assert isinstance(sol, SolveResult)
+            ep.models["solver"] = sol.model
+            ep.code = sol.code
+            exe = self._ask(ep, "execute", "sim",
+                            ExecuteRequest(header=self._h(ep), code=sol.code, scene=ep.sub.scene,
+                                           apis=apis, timeout_s=t.execute), t.execute + 10)
+            assert isinstance(exe, ExecuteResult)
+            ep.exe = exe
+            if exe.ok:
+                return
+            line = f" at line {exe.error_line}" if exe.error_line else ""
+            previous, feedback = sol.code, f"{exe.error_kind}{line}: {exe.error_message}"
+
+    def _judge(self, ep: _Episode) -> tuple[str, str, float | None, float | None]:
+        exe, goal = ep.exe, ep.sub.goal
+        if exe is None:
+            return "error", "nothing was executed", None, None
+        if not exe.ok:
+            line = f" (line {exe.error_line})" if exe.error_line else ""
+            return "error", f"{exe.error_kind}{line}: {exe.error_message}", None, None
+        if goal is None or exe.final_state is None:
+            return ("cannot" if exe.said and not _moved(exe) else "executed"), "", None, None
+        try:
+            sc = score(exe.final_state, goal, "l1")
+            sc2 = score(exe.final_state, goal, "l2")
+        except KeyError as exc:
+            return "error", f"scoring: {exc}", None, None
+        main = sc if self.cfg.metric == "l1" else sc2
+        return ("success" if main < self.cfg.success_eps else "failure"), "", sc, sc2
+
+    def _may_learn(self, ep: _Episode, outcome: str) -> bool:
+        return outcome == "success" or (outcome == "executed" and self.cfg.learn_unscored)
+
+    # --- the Summary stage ---------------------------------------------------------------
+
+    def _learn(self, ep: _Episode, apis: list[ApiDef]) -> None:
+        t = self.cfg.timeouts
+        try:
+            prop = self._ask(ep, "summarize", "summarizer",
+                             SummarizeRequest(header=self._h(ep), instruction=ep.sub.instruction,
+                                              tasks=ep.tasks, code=ep.code, apis=apis), t.summarize)
+        except _Abort as exc:  # learning is best effort: the episode's outcome stands
+            log.warning("summary stage failed: %s", exc.error)
+            return
+        assert isinstance(prop, SkillProposal)
+        ep.models["summarizer"] = prop.model
+        if prop.api is None or prop.demo is None:
+            return
+        verdict = self._verify(ep, prop, apis)
+        self.bus.publish(topics.skill_verdict(self.bus.ns), verdict)
+        if not verdict.accepted:
+            return
+        try:
+            upd = self._ask(ep, "learn", "library",
+                            LibraryAppend(header=self._h(ep), api=prop.api, demo=prop.demo), t.learn)
+        except _Abort as exc:
+            log.warning("library refused the skill: %s", exc.error)
+            return
+        assert isinstance(upd, LibraryUpdate)
+        ep.library_version = upd.version
+        ep.learned = [prop.api.name]
+
+    def _verify(self, ep: _Episode, prop: SkillProposal, apis: list[ApiDef]) -> SkillVerdict:
+        """Static check, re-execution reproducing the original final state, optional critic."""
+        assert prop.api is not None and prop.demo is not None
+        api, demo = prop.api, prop.demo
+        checks: dict[str, bool] = {}
+        reasons: list[str] = []
+        known = [*self._builtin, *(a.name for a in apis)]
+        new_name = api.name not in known
+        checks["new_name"] = new_name
+        if not new_name:
+            reasons.append(f"an API named {api.name!r} exists already")
+        v_api = check_api_source(api.name, api.source, api_names=known)
+        v_demo = check_code(demo.code, api_names=[*known, api.name])
+        checks["static"] = not v_api and not v_demo
+        reasons += [f"api {v}" for v in v_api] + [f"demo {v}" for v in v_demo]
+        checks["uses_api"] = f"{api.name}(" in demo.code
+        if not checks["uses_api"]:
+            reasons.append(f"the demonstration does not call {api.name}")
+        original = ep.exe.final_state if ep.exe else None
+        if all(checks.values()) and original is not None:
+            checks["reproduces"] = self._reproduces(ep, demo.code, [*apis, api], original, reasons)
+        if all(checks.values()) and self.cfg.critic:
+            res = self._ask(ep, "verify", "summarizer",
+                            CritiqueRequest(header=self._h(ep), proposal=prop, original_code=ep.code),
+                            self.cfg.timeouts.critic)
+            assert isinstance(res, CritiqueResult)
+            checks["critic"] = res.accept
+            if not res.accept:
+                reasons.append(f"critic: {res.reason}")
+        accepted = bool(checks) and all(checks.values()) and "reproduces" in checks
+        return SkillVerdict(header=self._h(ep), proposal_id=prop.header.msg_id, accepted=accepted,
+                            checks=checks, reasons=reasons)
+
+    def _reproduces(self, ep: _Episode, code: str, apis: list[ApiDef], original: WorldState,
+                    reasons: list[str]) -> bool:
+        try:
+            res = self._ask(ep, "verify", "sim",
+                            ExecuteRequest(header=self._h(ep), code=code, scene=ep.sub.scene, apis=apis),
+                            self.cfg.timeouts.execute)
+        except _Abort as exc:
+            reasons.append(f"re-execution: {exc.error}")
+            return False
+        assert isinstance(res, ExecuteResult)
+        if not res.ok or res.final_state is None:
+            reasons.append(f"re-execution failed: {res.error_kind}: {res.error_message}")
+            return False
+        blocks = [n for n in original.objects if not n.endswith("_mug")]
+        err = score(res.final_state, to_goal(original, blocks), self.cfg.metric)
+        if err >= self.cfg.reproduce_eps:
+            reasons.append(f"re-execution lands {err:.3f} from the original final state")
+            return False
+        return True
+
+
+def _moved(exe: ExecuteResult) -> bool:
+    quiet = {"say", "get_obj_pose", "get_current_pose", "get_obj_mass"}
+    return any(c.split("(")[0].removeprefix("pri.") not in quiet for c in exe.api_calls)

@@ -1,0 +1,200 @@
+"""Start and stop a set of triplebus processes (what `demo`, `up` and `bench ldip` share).
+
+Every process is `python -m <module> --config FILE --set ...`: the same entry point as its
+`triplebus-<name>` console script, so a deployment can move any of them to another machine.
+Peers meet at `hub`: the controlling process listens there itself; everyone else connects.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import IO
+
+import msgspec
+
+from triplebus.runtime import DEFAULT_HUB, BusConfig, ConfigError, Node, NodeConfig
+
+__all__ = [
+    "MODULES",
+    "Deployment",
+    "DeploymentConfig",
+    "ProcSpec",
+    "free_hub",
+    "model_overrides",
+]
+
+MODULES: dict[str, str] = {
+    "recorder": "triplebus.services.recorder",
+    "sim": "triplebus.services.sim",
+    "perception": "triplebus.services.perception",
+    "library": "triplebus.services.library",
+    "simplifier": "triplebus.agents.simplifier",
+    "solver": "triplebus.agents.solver",
+    "summarizer": "triplebus.agents.summarizer",
+    "supervisor": "triplebus.agents.supervisor",
+}
+"""Role -> module run as `python -m`, in start order (the recorder first sees everything)."""
+
+
+class ProcSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`count` instances of one role, with an optional config file and overrides."""
+
+    role: str
+    count: int = 1
+    config: str = ""
+    set: list[str] = []
+
+
+def _default_procs() -> list[ProcSpec]:
+    return [ProcSpec(role=r, count=2 if r == "sim" else 1) for r in MODULES if r != "perception"]
+
+
+class DeploymentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A whole deployment on one machine (`triplebus up CONFIG.toml`)."""
+
+    ns: str = "default"
+    hub: str = DEFAULT_HUB
+    run_dir: str = "runs/up"
+    processes: list[ProcSpec] = msgspec.field(default_factory=_default_procs)
+    ready_timeout_s: float = 120.0
+
+
+def free_hub() -> str:
+    """A free loopback endpoint for a private deployment (demo, tests, benchmarks)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def model_overrides(spec: str) -> list[str]:
+    """`rules`, `replay:FILE.mcap` or `openai:MODEL@URL` -> `--set` overrides of a role.
+
+    Raises:
+        ConfigError: the spec has none of these forms.
+    """
+    kind, _, rest = spec.partition(":")
+    if kind == "rules" and not rest:
+        return ["model.backend=rules", "model.model=rules-v1"]
+    if kind == "replay" and rest:
+        return ["model.backend=replay", f"model.replay_file={rest}", "model.model=replay"]
+    if kind == "openai" and rest:
+        model, _, url = rest.partition("@")
+        out = ["model.backend=openai", f"model.model={model}"]
+        return [*out, f"model.base_url={url}"] if url else out
+    raise ConfigError(f"backend {spec!r}: expected rules, replay:FILE.mcap or openai:MODEL@URL")
+
+
+class Deployment:
+    """Processes of one deployment; `stop()` (or leaving the `with`) ends all of them."""
+
+    def __init__(self, cfg: DeploymentConfig, extra_sets: dict[str, list[str]] | None = None) -> None:
+        self.cfg = cfg
+        self.run_dir = Path(cfg.run_dir)
+        self.log_dir = self.run_dir / "logs"
+        self.extra_sets = extra_sets or {}
+        self.procs: list[tuple[str, subprocess.Popen[bytes], IO[bytes]]] = []
+        for spec in cfg.processes:
+            if spec.role not in MODULES:
+                raise ConfigError(f"$.processes: unknown role {spec.role!r}; roles: {sorted(MODULES)}")
+
+    def _role_sets(self, role: str, index: int) -> list[str]:
+        bus = json.dumps([self.cfg.hub])
+        sets = [f"node.ns={self.cfg.ns}", f"node.bus.connect={bus}", f"node.instance={role}-{index}"]
+        data = self.run_dir / "data"
+        if role == "recorder":
+            sets.append(f"out_dir={self.run_dir}")
+        if role == "library":
+            sets.append(f"data_dir={data / 'library'}")
+        return sets
+
+    def start(self) -> None:
+        """Spawn every process (logs under `<run_dir>/logs/`)."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        for spec in self.cfg.processes:
+            for i in range(spec.count):
+                args = [sys.executable, "-m", MODULES[spec.role]]
+                if spec.config:
+                    args += ["--config", spec.config]
+                for s in [*self._role_sets(spec.role, i), *spec.set, *self.extra_sets.get(spec.role, [])]:
+                    args += ["--set", s]
+                log = (self.log_dir / f"{spec.role}-{i}.log").open("wb")
+                proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
+                                        stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                self.procs.append((f"{spec.role}-{i}", proc, log))
+
+    def expected(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for spec in self.cfg.processes:
+            out[spec.role] = out.get(spec.role, 0) + spec.count
+        return out
+
+    def wait_ready(self, node: Node, timeout: float | None = None, on_progress=None) -> None:  # type: ignore[no-untyped-def]
+        """Wait until every expected instance announced itself; fail fast if one exits.
+
+        Raises:
+            RuntimeError: a process exited, or not all were up within the timeout (the
+                message names them and points at their logs).
+        """
+        deadline = time.monotonic() + (timeout or self.cfg.ready_timeout_s)
+        want = self.expected()
+        while True:
+            dead = [(n, p.returncode) for n, p, _ in self.procs if p.poll() is not None]
+            if dead:
+                raise RuntimeError(f"process(es) exited during start-up: {dead}; see {self.log_dir}")
+            have = {r: len(node.peers(r)) for r in want}
+            if on_progress is not None:
+                on_progress(sum(min(have[r], want[r]) for r in want), sum(want.values()))
+            missing = {r: want[r] - have[r] for r in want if have[r] < want[r]}
+            if not missing:
+                return
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"not up within the timeout: {missing}; see {self.log_dir}")
+            time.sleep(0.1)
+
+    def alive(self) -> list[str]:
+        return [n for n, p, _ in self.procs if p.poll() is None]
+
+    def kill(self, name: str) -> None:
+        """SIGKILL one process by name (`solver-0`): what a crash looks like."""
+        for n, p, _ in self.procs:
+            if n == name and p.poll() is None:
+                p.kill()
+                p.wait(10)
+
+    def stop(self, grace: float = 10.0) -> None:
+        """SIGTERM everyone, wait up to `grace`, SIGKILL the rest; no stray processes."""
+        for _, p, _ in self.procs:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for _, p, _ in self.procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(max(0.1, deadline - time.monotonic()))
+        for _, p, log in self.procs:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait(10)
+            log.close()
+
+    def __enter__(self) -> Deployment:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def controller(self, role: str = "cli") -> Node:
+        """The controlling process's node: it listens on the hub the others connect to."""
+        bus = BusConfig(listen=[self.cfg.hub], connect=[])
+        return Node(NodeConfig(role=role, ns=self.cfg.ns, bus=bus, heartbeat_s=0))

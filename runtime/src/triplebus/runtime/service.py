@@ -1,0 +1,186 @@
+"""The shell every triplebus process shares: arguments, config, the node, the run loop.
+
+A role or service module provides a config Struct (with a `node: NodeConfig` field) and a
+function that builds its request handler from the config and the node; `run_service` does
+the rest. LLM roles add `LLMRole`, which owns the hot-swappable `LLMClient`, publishes every
+call as an `LLMExchange`, and answers `RoleConfig` / `Drain` control messages.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+import msgspec
+
+from triplebus.runtime._bus import Handler
+from triplebus.runtime._config import NodeConfig, load_config
+from triplebus.runtime._node import Node
+from triplebus.runtime.errors import TriplebusError
+from triplebus.schemas import (
+    Drain,
+    Message,
+    ModelConfig,
+    RoleConfig,
+    RoleConfigAck,
+    topics,
+)
+
+__all__ = [
+    "HasNode",
+    "LLMRole",
+    "LLMRoleConfig",
+    "parse_service_args",
+    "run_service",
+]
+
+log = logging.getLogger("triplebus.service")
+
+C = TypeVar("C", bound="HasNode")
+
+
+class HasNode(Protocol):
+    node: NodeConfig
+
+
+def _default_secrets() -> Any:
+    from triplebus.runtime.llm import LLMSecrets
+
+    return LLMSecrets()
+
+
+class LLMRoleConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Config of a role that calls an LLM (simplifier, solver, summarizer)."""
+
+    node: NodeConfig
+    model: ModelConfig = msgspec.field(default_factory=ModelConfig)
+    api_key: str = ""
+    env_file: str = ""
+    api_key_var: str = "OPENAI_API_KEY"
+    concurrency: int = 2
+    prompt_version: str = "v1"
+
+
+def parse_service_args(prog: str, argv: Sequence[str] | None) -> argparse.Namespace:
+    """`--config FILE.toml` and repeatable `--set dotted.path=value` overrides."""
+    p = argparse.ArgumentParser(prog=prog, description=f"Run one {prog} process on the bus.")
+    p.add_argument("--config", type=Path, default=None, help="TOML config (default: built-in)")
+    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
+                   help="override a config value, e.g. --set node.ns=lab (repeatable)")
+    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    return p.parse_args(argv)
+
+
+def run_service(
+    prog: str,
+    role: str,
+    config_type: type[C],
+    build: Callable[[C, Node], Handler | None],
+    argv: Sequence[str] | None = None,
+    concurrency: Callable[[C], int] = lambda cfg: int(getattr(cfg, "concurrency", 1)),
+) -> int:
+    """Load config, open the node, build the handler, serve until SIGINT/SIGTERM.
+
+    The role name is forced into `node.role`, so a config file cannot make a solver
+    announce itself as a sim.
+    """
+    args = parse_service_args(prog, argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format=f"%(asctime)s {role} %(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = load_config(config_type, args.config, [f"node.role={role}", *args.set])
+    except TriplebusError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    try:
+        node = Node(cfg.node)
+    except TriplebusError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 1
+    try:
+        handler = build(cfg, node)
+        if handler is not None:
+            node.serve(handler, concurrency=concurrency(cfg))
+        else:
+            node.announce()
+        log.info("%s ready as %s on ns %s", role, node.instance, node.ns)
+        node.run_forever()
+    finally:
+        node.close()
+    return 0
+
+
+class LLMRole:
+    """An LLM role's client and control plane.
+
+    `RoleConfig` on `control/<role>` (for every instance, or this one) swaps the model: calls
+    in flight finish on the old backend, later ones use the new one, and a `RoleConfigAck`
+    says how many were still running on the old one. `Drain` withdraws the instance.
+    """
+
+    def __init__(self, node: Node, cfg: LLMRoleConfig, role: str) -> None:
+        from triplebus.runtime.llm import LLMClient, LLMSecrets
+
+        self.node = node
+        self.role = role
+        self._ack_topic = topics.control_ack(node.ns, role, node.instance)
+        self._llm_topic = topics.llm(node.ns, role, node.instance)
+        self._swap_lock = threading.Lock()
+        self.client = LLMClient(
+            cfg.model,
+            role=role,
+            on_exchange=self._publish_exchange,
+            secrets=LLMSecrets(api_key=cfg.api_key, env_file=cfg.env_file, api_key_var=cfg.api_key_var),
+            prompt_version=cfg.prompt_version,
+        )
+        self.prompt_version = cfg.prompt_version
+        node.subscribe(topics.control(node.ns, role), self._on_control)
+
+    @property
+    def model_label(self) -> str:
+        cfg = self.client.config
+        return f"{cfg.backend}:{cfg.model}"
+
+    def _publish_exchange(self, rec: Any) -> None:
+        parent = rec.request
+        header = self.node.header(parent=parent) if isinstance(parent, Message) else self.node.header()
+        self.node.publish(self._llm_topic, rec.to_message(header))
+
+    def _leave_when_idle(self) -> None:
+        # Poll, bounded by the node's own stop: in-flight calls may take as long as the LLM.
+        while self.node.in_flight() > 0 and not self.node._stop.wait(0.05):
+            pass
+        self.node.stop()
+
+    def _on_control(self, msg: Message) -> None:
+        match msg:
+            case RoleConfig(role=r, instance=inst, model=model) if r == self.role and inst in ("", self.node.instance):
+                with self._swap_lock:
+                    try:
+                        result = self.client.swap_detailed(model)
+                    except TriplebusError as exc:
+                        self.node._report("swap_failed", f"swap to {model.backend}:{model.model} failed: {exc}", "error")
+                        return
+                self.node.publish(
+                    self._ack_topic,
+                    RoleConfigAck(
+                        header=self.node.header(parent=msg),
+                        role=self.role,
+                        instance=self.node.instance,
+                        previous=result.previous,
+                        current=result.current,
+                        in_flight_on_previous=result.in_flight_on_previous,
+                    ),
+                )
+                log.info("swapped model %s -> %s", result.previous.model, result.current.model)
+            case Drain(role=r, instance=inst) if r == self.role and inst == self.node.instance:
+                log.info("draining: no new requests; in flight: %d", self.node.in_flight())
+                self.node.drain()
+                threading.Thread(target=self._leave_when_idle, name="drain", daemon=True).start()
+            case _:
+                pass
