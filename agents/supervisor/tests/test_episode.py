@@ -1,0 +1,172 @@
+"""The supervisor's episode logic against scripted roles on a FakeBus (no Zenoh, no model)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import pytest
+
+from triplebus.agents.simplifier import Simplifier
+from triplebus.agents.solver import Solver
+from triplebus.agents.summarizer import Summarizer
+from triplebus.agents.supervisor import Supervisor, SupervisorConfig
+from triplebus.runtime import FakeNetwork, NodeConfig
+from triplebus.runtime.llm import LLMCall, LLMClient, LLMReply
+from triplebus.schemas import (
+    EpisodeResult,
+    ExecuteRequest,
+    ExecuteResult,
+    Goal,
+    LibraryAppend,
+    LibraryUpdate,
+    Message,
+    ModelConfig,
+    ObjectObservation,
+    ObjectPose,
+    ObserveRequest,
+    RetrieveRequest,
+    RetrieveResult,
+    SceneObservation,
+    SkillVerdict,
+    SolveRequest,
+    TaskSubmission,
+    WorldState,
+)
+
+GOOD = "pri.gripper_ctrl('close')"
+MOVED = WorldState(gripper_pos=(0.45, 0.0, 0.24), gripper_state="close",
+                   objects={"red_block": ObjectPose(position=(0.5, 0.2, 0.44))})
+
+
+class Scripted:
+    """A stand-in backend: answers by role; the solver's first attempt has a bug."""
+
+    name = "scripted"
+    model = "scripted-1"
+
+    def __init__(self) -> None:
+        self.calls: list[LLMCall] = []
+
+    def complete(self, call: LLMCall) -> LLMReply:
+        self.calls.append(call)
+        if call.role == "simplifier":
+            text = json.dumps({"tasks": ["close the gripper"], "unresolved": [], "cannot": ""})
+        elif call.role == "solver":
+            req = call.request
+            assert isinstance(req, SolveRequest)
+            code = GOOD if req.feedback else "pri.grab('purple_block')"
+            text = f"Thought.\n```python\n{code}\n```"
+        elif call.role == "summarizer":
+            text = json.dumps({
+                "api": {"name": "close_it", "signature": "close_it()", "doc": "Close.",
+                        "source": "def close_it():\n    pri.gripper_ctrl('close')\n"},
+                "demo": {"task": "close the gripper", "thought": "", "code": "pri.close_it()"},
+            })
+        else:
+            text = json.dumps({"accept": True, "reason": ""})
+        return LLMReply(text=text, model=self.model, backend=self.name)
+
+
+def _client(backend: Scripted, role: str) -> LLMClient:
+    return LLMClient(ModelConfig(), role=role, factory=lambda cfg: backend)  # type: ignore[arg-type,return-value]
+
+
+def _pipeline(net: FakeNetwork, backend: Scripted, *, sim_error: bool = False) -> dict[str, Any]:
+    seen: dict[str, Any] = {"exec": [], "append": []}
+    sim = net.node("sim", "w1")
+
+    def sim_handle(req: Message) -> Message:
+        if isinstance(req, ObserveRequest):
+            return SceneObservation(header=sim.header(parent=req), scene=req.scene, objects=[
+                ObjectObservation(name="red_block", color="red", shape="square", position=(0.5, 0.2, 0.44))])
+        assert isinstance(req, ExecuteRequest)
+        seen["exec"].append(req)
+        if "purple" in req.code or sim_error:
+            return ExecuteResult(header=sim.header(parent=req), ok=False, error_kind="UnknownObjectError",
+                                 error_message="no object 'purple_block'; valid: red_block", error_line=1)
+        return ExecuteResult(header=sim.header(parent=req), ok=True, final_state=MOVED,
+                             api_calls=["gripper_ctrl('close')"])
+
+    sim.serve(sim_handle)
+    lib = net.node("library", "l1")
+
+    def lib_handle(req: Message) -> Message:
+        if isinstance(req, RetrieveRequest):
+            return RetrieveResult(header=lib.header(parent=req), demos=[], library_version=3)
+        assert isinstance(req, LibraryAppend)
+        seen["append"].append(req)
+        return LibraryUpdate(header=lib.header(parent=req), version=4, added=[req.api.name if req.api else ""])
+
+    lib.serve(lib_handle)
+    for role, cls in (("simplifier", Simplifier), ("solver", Solver), ("summarizer", Summarizer)):
+        bus = net.node(role, f"{role}-1")
+        bus.serve(cls(bus, _client(backend, role)).handle)  # type: ignore[arg-type]
+    return seen
+
+
+def _submit(net: FakeNetwork, cfg: SupervisorConfig, **kw: Any) -> tuple[EpisodeResult, list[SkillVerdict]]:
+    sup = net.node("supervisor", "sup-1")
+    sup.serve(Supervisor(sup, cfg).handle)
+    verdicts: list[SkillVerdict] = []
+    from triplebus.schemas import topics
+
+    cli = net.node("cli", "c1")
+    cli.subscribe(topics.skill_verdict("default"), verdicts.append)
+    sub = TaskSubmission(header=cli.header(episode_id="ep-1"), task_id="t1", instruction="Close it.", **kw)
+    res = cli.request("supervisor", sub, timeout=5)
+    assert isinstance(res, EpisodeResult)
+    return res, verdicts
+
+
+CFG = SupervisorConfig(node=NodeConfig(role="supervisor"))
+
+
+def test_feedback_fixes_broken_code_and_goal_decides_success() -> None:
+    net, backend = FakeNetwork(), Scripted()
+    seen = _pipeline(net, backend)
+    goal = Goal(gripper_pos=(0.45, 0.0, 0.24), gripper_state="close", objects={"red_block": (0.5, 0.2, 0.44)})
+    res, verdicts = _submit(net, CFG, goal=goal)
+    assert res.outcome == "success" and res.score == pytest.approx(0.0)
+    assert res.attempts == 2  # first attempt raised in the sim, the feedback fixed it
+    solver_calls = [c for c in backend.calls if c.role == "solver"]
+    assert "UnknownObjectError at line 1" in solver_calls[1].request.feedback  # type: ignore[union-attr]
+    assert res.tasks == ["close the gripper"] and res.library_version == 4
+    # Summary: verified by re-execution (exec #3 runs the demo with the new API) then appended.
+    assert seen["exec"][2].code.strip() == "pri.close_it()" and seen["exec"][2].apis[0].name == "close_it"
+    assert verdicts[0].accepted and verdicts[0].checks["reproduces"]
+    assert res.learned == ["close_it"] and seen["append"][0].api.name == "close_it"
+    assert set(res.stage_latency_s) >= {"observe", "simplify", "retrieve", "solve", "execute", "total"}
+    assert res.header.episode_id == "ep-1"
+
+
+def test_wrong_final_state_is_a_failure_and_nothing_is_learned() -> None:
+    net, backend = FakeNetwork(), Scripted()
+    seen = _pipeline(net, backend)
+    goal = Goal(gripper_pos=(0.45, 0.1, 0.24), gripper_state="open", objects={"red_block": (0.5, 0.2, 0.44)})
+    res, _ = _submit(net, CFG, goal=goal)
+    assert res.outcome == "failure"
+    assert res.score == pytest.approx(0.1 + 0.05)
+    assert seen["append"] == [] and res.learned == []
+
+
+def test_persistent_execution_error_ends_with_error_after_bounded_attempts() -> None:
+    net, backend = FakeNetwork(), Scripted()
+    seen = _pipeline(net, backend, sim_error=True)
+    res, _ = _submit(net, CFG)
+    assert res.outcome == "error" and res.attempts == CFG.max_attempts
+    assert "UnknownObjectError" in res.error
+    assert len(seen["exec"]) == CFG.max_attempts
+
+
+def test_missing_role_is_a_typed_outcome_not_a_crash() -> None:
+    net = FakeNetwork()
+    res, _ = _submit(net, SupervisorConfig(node=NodeConfig(role="supervisor")))
+    assert res.outcome == "error" and "no live instance of role 'sim'" in res.error
+
+
+def test_unknown_method_is_refused() -> None:
+    net, backend = FakeNetwork(), Scripted()
+    _pipeline(net, backend)
+    res, _ = _submit(net, CFG, method="telepathy")
+    assert res.outcome == "error" and "unknown method" in res.error
