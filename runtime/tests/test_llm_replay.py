@@ -137,10 +137,12 @@ def test_concurrent_calls_each_get_one_answer() -> None:
     assert sorted(got) == sorted(f"answer {i}" for i in range(50))
 
 
-def write_mcap(path: Path, exchanges: list[LLMExchange], *, with_union: bool = True) -> None:
+def write_mcap(
+    path: Path, exchanges: list[LLMExchange], *, with_union: bool = True, chunked: bool = True
+) -> None:
     enc = msgspec.json.Encoder()
     with path.open("wb") as f:
-        w = Writer(f)
+        w = Writer(f, use_chunking=chunked)
         w.start()
         sid = w.register_schema(
             "triplebus.LLMExchange", "jsonschema", enc.encode(json_schema(LLMExchange))
@@ -200,6 +202,20 @@ def test_make_backend_replay_from_config(tmp_path: Path) -> None:
     assert b.complete(ask("solver", "t")).text == "one"
 
 
+def test_cut_off_log_replays_what_was_written_before_the_damage(tmp_path: Path) -> None:
+    path = tmp_path / "crashed.mcap"
+    log = [exchange("solver", "t", "one"), exchange("solver", "t", "two")]
+    write_mcap(path, log, with_union=False, chunked=False)
+    data = path.read_bytes()
+    last = data.rindex(b'"two"')
+    path.write_bytes(data[: last + 2])  # cut inside the second exchange, as a kill -9 would
+    assert [e.response for e in read_exchanges(path)] == ["one"]
+    b = ReplayBackend.from_mcap(path)
+    assert b.complete(ask("solver", "t")).text == "one"
+    with pytest.raises(LLMConfigError, match="not a readable MCAP"):
+        list(read_exchanges(path, strict=True))
+
+
 def test_replay_config_errors(tmp_path: Path) -> None:
     with pytest.raises(LLMConfigError, match="replay_file"):
         make_backend(ModelConfig(backend="replay"))
@@ -209,3 +225,7 @@ def test_replay_config_errors(tmp_path: Path) -> None:
     junk.write_bytes(b"definitely not an mcap file")
     with pytest.raises(LLMConfigError, match="not a readable MCAP"):
         ReplayBackend.from_mcap(junk)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(LLMConfigError, match="not a readable MCAP"):
+        ReplayBackend.from_mcap(empty)

@@ -10,6 +10,7 @@ took another path than the recording.
 from __future__ import annotations
 
 import hashlib
+import struct
 import threading
 import time
 from collections import deque
@@ -172,19 +173,22 @@ def _is_exchange_schema(name: str) -> bool:
     return "LLMExchange" in name.removeprefix("triplebus.").split("|")
 
 
-def read_exchanges(path: str | Path) -> Iterator[LLMExchange]:
-    """Yield the `LLMExchange` messages of an MCAP file in log-time order.
+def read_exchanges(path: str | Path, *, strict: bool = False) -> Iterator[LLMExchange]:
+    """Yield the `LLMExchange` messages of an MCAP file in file (recorded) order.
 
     Reads channels whose schema is `triplebus.LLMExchange` (or a union holding it) with JSON
-    payloads; other messages on a union channel are skipped.
+    payloads; other messages on a union channel are skipped. The file is read front to back,
+    so a log whose recorder died (no footer, cut-off last record) still yields everything
+    before the damage; `strict=True` raises there instead.
 
     Raises:
-        LLMConfigError: the `mcap` package is missing, the file cannot be read, or an
-            LLMExchange payload does not decode.
+        LLMConfigError: the `mcap` package is missing, the file is missing or not MCAP, an
+            LLMExchange payload does not decode, or (`strict`) the file is cut off.
     """
     try:
-        from mcap.exceptions import McapError
-        from mcap.reader import make_reader
+        from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
+        from mcap.records import Channel, Message, Schema
+        from mcap.stream_reader import StreamReader
     except ImportError as e:
         raise LLMConfigError(
             "cannot read MCAP replay files",
@@ -202,28 +206,48 @@ def read_exchanges(path: str | Path) -> Iterator[LLMExchange]:
             got=f"{type(e).__name__}: {e.strerror or e}",
             hint="Fix `replay_file` in the role's model config.",
         ) from e
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str, str]] = {}  # id -> (topic, encoding, schema name)
     with f:
-        try:
-            for schema, channel, message in make_reader(f).iter_messages():
-                if schema is None or not _is_exchange_schema(schema.name):
-                    continue
-                if channel.message_encoding != "json":
+        records = iter(StreamReader(f).records)
+        while True:
+            try:
+                rec = next(records, None)
+            except (EndOfFile, RecordLengthLimitExceeded, struct.error) as e:
+                # A recorder killed mid-write leaves a partial last record: keep what came
+                # before it, which is what a replay of the crashed episode needs.
+                if strict or f.tell() <= 8:
+                    raise _unreadable(p, e) from e
+                return
+            except McapError as e:
+                raise _unreadable(p, e) from e
+            if rec is None:
+                return
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec.name
+            elif isinstance(rec, Channel):
+                channels[rec.id] = (rec.topic, rec.message_encoding, schemas.get(rec.schema_id, ""))
+            elif isinstance(rec, Message):
+                topic, encoding, name = channels.get(rec.channel_id, ("", "", ""))
+                if encoding != "json" or not _is_exchange_schema(name):
                     continue
                 try:
-                    yield _exchange_decoder.decode(message.data)
+                    yield _exchange_decoder.decode(rec.data)
                 except msgspec.ValidationError as e:
-                    if schema.name == "triplebus.LLMExchange":
-                        raise _corrupt(p, channel.topic, message.log_time, e) from e
+                    if name == "triplebus.LLMExchange":
+                        raise _corrupt(p, topic, rec.log_time, e) from e
                     # a union channel: this payload is another message type
                 except msgspec.DecodeError as e:
-                    raise _corrupt(p, channel.topic, message.log_time, e) from e
-        except McapError as e:
-            raise LLMConfigError(
-                f"replay file {str(p)!r} is not a readable MCAP log",
-                expected="an MCAP file written by the triplebus recorder",
-                got=f"{type(e).__name__}: {e}",
-                hint="Check the path; a log cut short by a crash can be fixed with `mcap recover`.",
-            ) from e
+                    raise _corrupt(p, topic, rec.log_time, e) from e
+
+
+def _unreadable(p: Path, e: Exception) -> LLMConfigError:
+    return LLMConfigError(
+        f"replay file {str(p)!r} is not a readable MCAP log",
+        expected="an MCAP file written by the triplebus recorder",
+        got=f"{type(e).__name__}: {e}",
+        hint="Check the path; the recorder's `recover` rewrites a damaged log.",
+    )
 
 
 def _corrupt(p: Path, topic: str, log_time: int, e: Exception) -> LLMConfigError:
