@@ -400,3 +400,16 @@ def test_retry_policy_bound() -> None:
     p = RetryPolicy(retries=2, backoff_s=0.5, backoff_max_s=8.0)
     assert [p.delay(n) for n in (1, 2, 3, 10)] == [0.5, 1.0, 2.0, 8.0]
     assert p.max_total_s(10.0) == 10.0 * 3 + 8.0 * 2
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"base_url": "127.0.0.1:8000/v1"}, "http"),
+        ({"timeout_s": 0.0}, "timeout_s"),
+        ({"retries": -1}, "retries"),
+    ],
+)
+def test_unusable_config_is_refused(kw: dict[str, Any], match: str) -> None:
+    with pytest.raises(LLMConfigError, match=match):
+        OpenAIBackend(cfg("http://127.0.0.1:1/v1", **kw))

@@ -28,6 +28,7 @@ from openai.types.chat import (
     ChatCompletionUserMessageParam,
 )
 from triplebus.runtime.llm._errors import (
+    LLMConfigError,
     LLMHTTPError,
     LLMMalformedResponse,
     LLMTimeout,
@@ -112,10 +113,13 @@ class OpenAIBackend:
     """A chat-completions client for one `ModelConfig` (thread-safe; calls may overlap).
 
     Args:
-        cfg: the role's model config (`backend="openai"`).
+        cfg: the role's model config (`backend="openai"`); an empty `base_url` means OpenAI.
         api_key: the key sent as `Authorization: Bearer`; see `from_config` to load it.
         retry: retry policy; defaults to `cfg.retries` retries with 0.5 s .. 8 s backoff.
         sleep: how to pause between attempts (tests pass a recorder).
+
+    Raises:
+        LLMConfigError: `base_url` is not http(s), or `timeout_s` / `retries` is out of range.
     """
 
     name = "openai"
@@ -131,6 +135,7 @@ class OpenAIBackend:
         self.cfg = cfg
         self.model = cfg.model
         self.base_url = cfg.base_url or DEFAULT_BASE_URL
+        _validate(cfg, self.base_url)
         self.retry = retry if retry is not None else RetryPolicy(retries=max(0, cfg.retries))
         self._sleep = sleep
         self._client = openai.OpenAI(
@@ -291,6 +296,23 @@ class OpenAIBackend:
                 hint="The answer was cut off: raise `max_tokens` in the role's model config.",
             )
         return choice.message.content, completion.model, completion.usage
+
+
+def _validate(cfg: ModelConfig, base_url: str) -> None:
+    problem = ""
+    if not base_url.startswith(("http://", "https://")):
+        problem, got = "base_url must be an http(s) URL", repr(base_url)
+    elif not cfg.timeout_s > 0:
+        problem, got = "timeout_s must be > 0 (no call may wait forever)", repr(cfg.timeout_s)
+    elif cfg.retries < 0:
+        problem, got = "retries must be >= 0", repr(cfg.retries)
+    if problem:
+        raise LLMConfigError(
+            "unusable openai model config",
+            expected=problem,
+            got=got,
+            hint='Fix the role\'s model config, e.g. base_url = "http://127.0.0.1:8000/v1".',
+        )
 
 
 def _to_openai(m: ChatMessage) -> ChatCompletionMessageParam:
