@@ -17,12 +17,18 @@ import json
 import time
 
 from triplebus.runtime.errors import TriplebusError
-from triplebus.runtime.llm._rules_scene import Scene
+from triplebus.runtime.llm._rules_scene import MassSelector, Scene
 from triplebus.runtime.llm._rules_solve import solve
 from triplebus.runtime.llm._rules_summarize import critique, summarize
-from triplebus.runtime.llm._rules_tasks import Report, parse_instruction
+from triplebus.runtime.llm._rules_tasks import Action, Report, SenseMass, parse_instruction
 from triplebus.runtime.llm._types import LLMCall, LLMReply
-from triplebus.schemas import CritiqueRequest, SimplifyRequest, SolveRequest, SummarizeRequest
+from triplebus.schemas import (
+    CritiqueRequest,
+    ModelConfig,
+    SimplifyRequest,
+    SolveRequest,
+    SummarizeRequest,
+)
 
 __all__ = ["RulesBackend", "RulesBackendError"]
 
@@ -36,13 +42,15 @@ class RulesBackend:
 
     Args:
         model: The label every reply carries (e.g. "rules-v1"), so results are never mistaken
-            for a model's.
+            for a model's; a `ModelConfig` may be passed instead (its `model` is used, and
+            "rules-v1" when it names no model).
     """
 
     name = "rules"
 
-    def __init__(self, model: str = "rules-v1") -> None:
-        self.model = model
+    def __init__(self, model: str | ModelConfig = "rules-v1") -> None:
+        label = model.model if isinstance(model, ModelConfig) else model
+        self.model = label or "rules-v1"
 
     def complete(self, call: LLMCall) -> LLMReply:
         """Answer one role call from its typed `request`.
@@ -75,7 +83,15 @@ class RulesBackend:
     def _simplify(self, req: SimplifyRequest) -> str:
         scene = Scene.from_observation(req.scene)
         p = parse_instruction(req.instruction, scene)
-        tasks = [a.text() for a in p.actions]
+        tasks: list[str] = []
+        sensed: set[tuple[str, ...]] = set()
+        for a in p.actions:
+            # Name the sensing step explicitly, so any solver knows masses must be measured.
+            for sel in _selectors(a):
+                if sel.names not in sensed:
+                    sensed.add(sel.names)
+                    tasks.append(SenseMass(sel.names).text())
+            tasks.append(a.text())
         cannot = ""
         if not tasks:
             why = "; ".join(p.reasons) or "no known action in the instruction"
@@ -90,3 +106,8 @@ class RulesBackend:
     def _solve(self, req: SolveRequest) -> str:
         thought, code, _ = solve(req)
         return f"{thought}\n```python\n{code}\n```"
+
+
+def _selectors(a: Action) -> list[MassSelector]:
+    refs = [getattr(a, f, None) for f in ("obj", "base", "ref", "a", "b")]
+    return [r for r in refs if isinstance(r, MassSelector)]

@@ -276,6 +276,9 @@ class Scene:
         weight = _weight_superlative(phrase, pool)
         if weight is not None:
             extreme, ordinal = weight
+            if not re.search(r"\b(?:fixed|welded|immovable|static|stuck|glued)\b", phrase):
+                # A block known to be welded down is never the one to pick by weight.
+                pool = [o for o in pool if o.fixed is not True]
             masses = [o.mass for o in pool]
             if all(m is not None for m in masses) and pool:
                 ranked = sorted(pool, key=lambda o: o.mass or 0.0, reverse=extreme == "heaviest")

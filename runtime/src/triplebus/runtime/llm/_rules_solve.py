@@ -1,6 +1,7 @@
 """The rules solver: minimal tasks -> LDIP policy code over the `pri` API.
 
-Conventions follow the LDIP reference policies: pick-and-place is grab -> move above the
+Learned APIs are called like built-ins, as `pri.<name>(...)`. Conventions follow the LDIP
+reference policies: pick-and-place is grab -> move above the
 target (+0.10 m over a block, +0.15 m over a mug) with the target's quaternion -> open, and
 the robot is reset once at the end when the episode ends with a manipulation; consecutive
 gripper-relative moves chain from the previous target rather than re-reading the pose.
@@ -146,7 +147,7 @@ class _Gen:
             words = direction_words(api) or {}
             d, dist = legs[0]
             if d in words:
-                self.lines.append(f"{api.name}({words[d]!r}, {_num(dist)})")
+                self.lines.append(f"pri.{api.name}({words[d]!r}, {_num(dist)})")
                 self.target = None
                 return
         dx = sum(_VEC[d][0] * m for d, m in legs)
@@ -165,7 +166,7 @@ class _Gen:
         api = self.api_for("MoveToObj")
         words = direction_words(api) if api else None
         if api is not None and words and d in words:
-            self.lines.append(f"{api.name}({self.expr(o)}, {words[d]!r}, {_num(dist)})")
+            self.lines.append(f"pri.{api.name}({self.expr(o)}, {words[d]!r}, {_num(dist)})")
             self.target = None
             return
         pos, quat = self.pose(o)
@@ -180,7 +181,7 @@ class _Gen:
         self.target = None
         api = self.api_for("PlaceOn")
         if api is not None:
-            self.lines.append(f"{api.name}({self.expr(o)}, {self.expr(b)})")
+            self.lines.append(f"pri.{api.name}({self.expr(o)}, {self.expr(b)})")
             return
         self.lines.append(f"pri.grab({self.expr(o)})")
         pos, quat = self.pose(b)
@@ -194,7 +195,7 @@ class _Gen:
         words = direction_words(api) if api else None
         if api is not None and words and d in words:
             self.lines.append(
-                f"{api.name}({self.expr(o)}, {self.expr(r)}, {words[d]!r}, {_num(dist)})"
+                f"pri.{api.name}({self.expr(o)}, {self.expr(r)}, {words[d]!r}, {_num(dist)})"
             )
             return
         self.lines.append(f"pri.grab({self.expr(o)})")
@@ -208,7 +209,7 @@ class _Gen:
         self.target = None
         api = self.api_for("PlaceMiddle")
         if api is not None:
-            self.lines.append(f"{api.name}({self.expr(o)}, {self.expr(a)}, {self.expr(b)})")
+            self.lines.append(f"pri.{api.name}({self.expr(o)}, {self.expr(a)}, {self.expr(b)})")
             return
         # Both ends are read before the grab, while nothing has been disturbed yet.
         pa, qa = self.pose(a)

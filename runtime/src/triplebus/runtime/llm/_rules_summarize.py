@@ -134,8 +134,8 @@ def critique(req: CritiqueRequest) -> dict[str, Any]:
             "accept": False,
             "reason": f"object names from the original code are hard-coded: {baked}",
         }
-    if not re.search(rf"\b{re.escape(api.name)}\s*\(", demo.code):
-        return {"accept": False, "reason": f"the demonstration never calls {api.name}"}
+    if not re.search(rf"\bpri\.{re.escape(api.name)}\s*\(", demo.code):
+        return {"accept": False, "reason": f"the demonstration never calls pri.{api.name}"}
     if demo.code.strip() == req.original_code.strip():
         return {"accept": False, "reason": "the demonstration is the original code unchanged"}
     return {"accept": True, "reason": f"{api.signature} is parameterised and used by the demo"}

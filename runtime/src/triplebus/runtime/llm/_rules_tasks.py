@@ -216,6 +216,12 @@ _HOME = re.compile(
 )
 
 
+_DESCRIPTIVE = re.compile(
+    rf"{DISTANCE_RE.pattern}|\b(?:i am|we are|facing|position|spot|place|location|point|side|"
+    r"order|turn|sequence|left|right|front|behind|above|below|same direction)\b"
+)
+
+
 def _split_clauses(text: str) -> list[str]:
     text = re.sub(r"\.\s+|\.$", " | ", text)
     text = _SEPARATORS.sub(" | ", text)
@@ -248,6 +254,8 @@ def _split_clauses(text: str) -> list[str]:
             prev = _VERB_RE.match(out[-1])
             verb = prev.group("v") if prev else "move"
             out.append(f"{verb} {p}")
+        elif not _DESCRIPTIVE.search(p):
+            out.append(p)  # an unknown action of its own: reported as unresolved, not dropped
         elif out and not pending:
             out[-1] = f"{out[-1]} {p}"
         else:
@@ -427,7 +435,7 @@ def _parse_clause(clause: str, ctx: _Ctx) -> list[Action]:
     gripper_obj = bool(_GRIPPER_NOUNS.search(rest.split(" to ")[0])) or not rest
     # Open / close.
     if verb in {"open", "release", "unclamp", "loosen"} or (
-        verb in {"drop"} and (gripper_obj or re.match(r"^(?:it|them)\b", rest))
+        verb in {"drop"} and (gripper_obj or re.fullmatch(r"(?:it|them)(?: down)?", rest))
     ):
         return [Gripper("open")]
     if verb in {"close", "shut"} or (verb in {"clamp", "grip", "grasp"} and gripper_obj):
@@ -549,6 +557,12 @@ def _gripper_motion(verb: str, rest: str, ctx: _Ctx) -> list[Action]:
         seg = rest[dm.end() : seg_end]
         seg = re.sub(r"^\s*(?:and|,)\s*", "", seg)
         before = rest[: dm.start()]
+        converted = False
+        # "towards me" / "away from me" only have a direction when the speaker faces the robot.
+        if ctx.facing_you and re.match(r"^\s*(?:towards?|closer to) me\b", seg):
+            seg, converted = " forward" + seg.split("me", 1)[1], True
+        elif ctx.facing_you and re.match(r"^\s*away from me\b", seg):
+            seg, converted = " backward" + seg.split("me", 1)[1], True
         am = _DIR_AFTER.match(seg)
         direction: str | None = None
         ref_phrase = ""
@@ -577,7 +591,7 @@ def _gripper_motion(verb: str, rest: str, ctx: _Ctx) -> list[Action]:
             ref_phrase,
         )[0]
         ref_phrase = re.sub(r"\s*,?\s*(?:please )?(?:move|go) (?:there|here)$", "", ref_phrase)
-        if ctx.facing_you and (mine or not re.search(r"\byour\b", seg)):
+        if ctx.facing_you and (mine or not re.search(r"\byour\b", seg)) and not converted:
             direction = _SWAP.get(direction, direction)
         if ref_phrase and not _is_self(ctx, ref_phrase):
             obj = _resolve1(ctx, _cut_ref(ref_phrase), "the object to move relative to")
