@@ -119,9 +119,10 @@ def bench_retrieval(
             t1 = time.perf_counter()
             emb.encode([q])
             enc.append(time.perf_counter() - t1)
-        lib.retrieve(queries[:64], k)  # fill the query cache, then time search + merge alone
-        lib.retrieve(queries[64:128], k)
-        for q in queries[:128]:
+        cached = queries[:128]
+        for i in range(0, len(cached), 64):  # fill the query cache, then time search alone
+            lib.retrieve(cached[i : i + 64], k)
+        for q in cached:
             t1 = time.perf_counter()
             lib.retrieve([q], k)
             search.append(time.perf_counter() - t1)

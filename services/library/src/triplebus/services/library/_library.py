@@ -391,6 +391,10 @@ class Library:
             if (old.task, old.code) == (demo.task, demo.code):
                 return None  # identical re-append
             raise DuplicateDemo(demo.id)
+        if not demo.id and any(
+            (d.task, d.code) == (demo.task.strip(), demo.code) for d in self._demos
+        ):
+            return None  # a retry of an append that was given no id
         report = check_demo_code(demo.code, [*builtin, *learned], learned)
         theirs = codecheck.check_code(
             demo.code, api_names=[*builtin, *learned], extra_names=learned
