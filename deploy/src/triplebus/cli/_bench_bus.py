@@ -120,8 +120,10 @@ def _child_typed(port: int) -> None:
         count = 0
         first = last = 0
 
+        pong = node.publisher(pong_t).put
+
         def on_ping(msg: Event) -> None:
-            node.publish(pong_t, Event(header=node.header(parent=msg), kind="pong", message=msg.message))
+            pong(Event(header=node.header(parent=msg), kind="pong", message=msg.message))
 
         def on_data(msg: Event) -> None:
             nonlocal count, first, last
@@ -254,10 +256,11 @@ def _bench_typed(seconds: float, pings: int) -> dict[str, Any]:
             for size in _SIZES:
                 pad = _event(node, size).message
                 rtts: list[int] = []
+                ping = node.publisher(ping_t).put
                 for i in range(pings + 100):
                     got.clear()
                     t0 = time.perf_counter_ns()
-                    node.publish(ping_t, Event(header=node.header(), kind="ping", message=pad))
+                    ping(Event(header=node.header(), kind="ping", message=pad))
                     if not got.wait(5):
                         raise RuntimeError("typed ping lost")
                     if i >= 100:
@@ -267,10 +270,10 @@ def _bench_typed(seconds: float, pings: int) -> dict[str, Any]:
                 got.clear()
                 done_box.clear()
                 deadline = time.perf_counter() + seconds
-                publish, header = node.publish, node.header
+                put, header = node.publisher(data_t).put, node.header
                 while time.perf_counter() < deadline:
                     for _ in range(1000):
-                        publish(data_t, Event(header=header(), kind="bench", message=pad))
+                        put(Event(header=header(), kind="bench", message=pad))
                 node.publish(stop_t, Event(header=node.header(), kind="stop", message=""))
                 if not got.wait(60):
                     raise RuntimeError("typed throughput child did not report")

@@ -14,7 +14,7 @@ from triplebus.runtime._config import (
     zenoh_config,
 )
 from triplebus.runtime._fake import FakeBus, FakeNetwork, key_matches
-from triplebus.runtime._node import Node, NodeStats
+from triplebus.runtime._node import Node, NodeStats, TypedPublisher
 from triplebus.runtime.errors import (
     BusError,
     ConfigError,
@@ -49,6 +49,7 @@ __all__ = [
     "Subscription",
     "TlsConfig",
     "TriplebusError",
+    "TypedPublisher",
     "default_instance",
     "key_matches",
     "load_config",

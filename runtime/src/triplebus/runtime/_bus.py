@@ -70,29 +70,35 @@ class Bus(Protocol):
 
 
 class HeaderFactory:
-    """Builds headers cheaply: `msg_id` = `<instance>/<seq>`, no uuid per message."""
+    """Builds headers cheaply: `msg_id` = `<instance>/<seq>`, no uuid per message.
 
-    __slots__ = ("_counter", "_sender")
+    This runs once per published message, so it avoids everything avoidable (one counter,
+    one string concatenation, one struct).
+    """
+
+    __slots__ = ("_counter", "_prefix", "_sender")
 
     def __init__(self, sender: str) -> None:
         self._sender = sender
+        self._prefix = sender + "/"
         self._counter = itertools.count(1)  # next() on a count is atomic under the GIL
 
     def __call__(self, parent: Message | None = None, episode_id: str | None = None) -> Header:
         seq = next(self._counter)
-        if parent is not None:
-            ph = parent.header
+        if parent is None:
             return Header(
-                msg_id=f"{self._sender}/{seq}",
-                episode_id=ph.episode_id if episode_id is None else episode_id,
-                parent_id=ph.msg_id,
+                msg_id=self._prefix + str(seq),
+                episode_id=episode_id or "",
+                parent_id="",
                 sender=self._sender,
                 sent_ns=time.time_ns(),
                 seq=seq,
             )
+        ph = parent.header
         return Header(
-            msg_id=f"{self._sender}/{seq}",
-            episode_id=episode_id or "",
+            msg_id=self._prefix + str(seq),
+            episode_id=ph.episode_id if episode_id is None else episode_id,
+            parent_id=ph.msg_id,
             sender=self._sender,
             sent_ns=time.time_ns(),
             seq=seq,

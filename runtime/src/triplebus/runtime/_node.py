@@ -44,7 +44,7 @@ from triplebus.runtime.errors import (
 from triplebus.schemas import Event, Header, Message, RpcError, Status, schema_name, topics
 from triplebus.schemas.topics import Topic
 
-__all__ = ["Node", "NodeStats"]
+__all__ = ["Node", "NodeStats", "TypedPublisher"]
 
 log = logging.getLogger("triplebus.node")
 
@@ -95,6 +95,36 @@ class _Sub:
             self._sub.undeclare()
         if threading.current_thread() is not self._thread:
             self._thread.join(_JOIN_TIMEOUT_S)
+
+
+class TypedPublisher:
+    """Publishes messages of a topic's type on its key; the type check is cached per class."""
+
+    __slots__ = ("_encode", "_ok", "_put", "_stats", "topic")
+
+    def __init__(self, node: Node, topic: Topic) -> None:
+        self.topic = topic
+        self._put = node._publisher(topic.key).put
+        self._encode = msgspec.json.encode
+        self._ok: set[type] = set()
+        self._stats = node.stats
+
+    def put(self, msg: Message) -> None:
+        """Encode and publish one message.
+
+        Raises:
+            TypeError: the message is not of the topic's type.
+        """
+        cls = type(msg)
+        if cls not in self._ok:
+            if not isinstance(msg, self.topic.type):
+                raise TypeError(
+                    f"{cls.__name__} cannot be published on {self.topic.key!r}, "
+                    f"which carries {schema_name(self.topic.type)}"
+                )
+            self._ok.add(cls)
+        self._put(self._encode(msg))
+        self._stats.published += 1
 
 
 class Node:
@@ -261,6 +291,10 @@ class Node:
         self._publisher(topic.key).put(msgspec.json.encode(msg))
         self.stats.published += 1
 
+    def publisher(self, topic: Topic) -> TypedPublisher:
+        """A handle for publishing many messages on one topic (the fast path)."""
+        return TypedPublisher(self, topic)
+
     def publish_raw(self, key: str, payload: bytes) -> None:
         """Publish bytes as they are (replay of a log)."""
         self._publisher(key).put(payload)
@@ -274,15 +308,21 @@ class Node:
         decode = msgspec.json.Decoder(topic.type).decode
         expected = schema_name(topic.type)
 
+        stats = self.stats
+
+        # The per-message path: kept flat (no helper calls) because it runs at up to ~1 M/s.
         def on_sample(sample: Any) -> None:
-            self.stats.received += 1
+            stats.received += 1
             payload = sample.payload.to_bytes()
             try:
                 msg = decode(payload)
             except msgspec.DecodeError as exc:
                 self._malformed(DecodeError(str(sample.key_expr), expected, str(exc), len(payload)))
                 return
-            self._run_callback(callback, msg, str(sample.key_expr))
+            try:
+                callback(msg)
+            except Exception as exc:  # a bad callback must not kill the subscription thread
+                self._callback_failed(str(sample.key_expr), exc)
 
         return self._add_sub(topic.key, on_sample)
 
@@ -316,9 +356,12 @@ class Node:
         try:
             callback(arg)
         except Exception as exc:  # a bad callback must not kill the subscription thread
-            self.stats.callback_errors += 1
-            log.exception("callback for %s failed", key)
-            self._report("callback_error", f"callback for {key} raised {exc!r}", key=key)
+            self._callback_failed(key, exc)
+
+    def _callback_failed(self, key: str, exc: Exception) -> None:
+        self.stats.callback_errors += 1
+        log.error("callback for %s failed", key, exc_info=exc)
+        self._report("callback_error", f"callback for {key} raised {exc!r}", key=key)
 
     def _malformed(self, err: DecodeError) -> None:
         self.stats.dropped_malformed += 1

@@ -78,8 +78,12 @@ class Header(msgspec.Struct, frozen=True, kw_only=True):
     v: int = SCHEMA_VERSION
 
 
-class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", tag=True):
-    """Base of every wire message: tagged by class name in the `type` field."""
+class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", tag=True, omit_defaults=True):
+    """Base of every wire message: tagged by class name in the `type` field.
+
+    Fields equal to their defaults are left out of the JSON (smaller, faster messages); the
+    header never is, so `v` always travels.
+    """
 
     header: Header
 
