@@ -1,0 +1,61 @@
+"""A real OpenAI-compatible chat-completions server on loopback, scripted for tests.
+
+Each model name answers with a fenced policy that names the model, after a per-model delay,
+so a test can tell which model answered each request and hold requests in flight.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+
+class ChatServer:
+    def __init__(self, delays: dict[str, float]) -> None:
+        self.delays = delays
+        self.received: list[str] = []
+        self.cond = threading.Condition()
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def log_message(self, *args: Any) -> None:  # keep test output clean
+                pass
+
+            def do_POST(self) -> None:
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                model = body["model"]
+                with server.cond:
+                    server.received.append(model)
+                    server.cond.notify_all()
+                time.sleep(server.delays.get(model, 0.0))
+                text = f"Answering as {model}.\n```python\npri.say('answered by {model}')\n```"
+                out = json.dumps({
+                    "id": "cmpl-1", "object": "chat.completion", "created": int(time.time()),
+                    "model": model,
+                    "choices": [{"index": 0, "finish_reason": "stop",
+                                 "message": {"role": "assistant", "content": text}}],
+                    "usage": {"prompt_tokens": 10, "completion_tokens": 5, "total_tokens": 15},
+                }).encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(out)))
+                self.end_headers()
+                self.wfile.write(out)
+
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.httpd.daemon_threads = True
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+        self._thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
+        self._thread.start()
+
+    def wait_received(self, n: int, timeout: float = 20.0) -> bool:
+        with self.cond:
+            return self.cond.wait_for(lambda: len(self.received) >= n, timeout)
+
+    def close(self) -> None:
+        self.httpd.shutdown()
+        self.httpd.server_close()
+        self._thread.join(5)
