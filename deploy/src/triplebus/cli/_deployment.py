@@ -107,10 +107,12 @@ class Deployment:
 
     def _role_sets(self, role: str, index: int) -> list[str]:
         bus = json.dumps([self.cfg.hub])
-        sets = [f"node.ns={self.cfg.ns}", f"node.bus.connect={bus}", f"node.instance={role}-{index}"]
+        # node.role too: a partial [node] table must still name its role to validate.
+        sets = [f"node.role={role}", f"node.ns={self.cfg.ns}", f"node.bus.connect={bus}",
+                f"node.instance={role}-{index}"]
         data = self.run_dir / "data"
         if role == "recorder":
-            sets.append(f"out_dir={self.run_dir}")
+            sets.append(f"output_dir={self.run_dir}")
         if role == "library":
             sets.append(f"data_dir={data / 'library'}")
         return sets
