@@ -1,0 +1,33 @@
+"""Typed errors of the perception service (all under `triplebus.runtime.TriplebusError`).
+
+    PerceptionError
+    └── FrameError        a camera frame that cannot be interpreted (wrong size, missing depth,
+                          impossible intrinsics): names the field, what was expected, what arrived
+"""
+
+from __future__ import annotations
+
+from triplebus.runtime.errors import TriplebusError
+
+__all__ = ["FrameError", "PerceptionError"]
+
+
+class PerceptionError(TriplebusError):
+    """Base of the perception service's errors."""
+
+
+class FrameError(PerceptionError):
+    """A camera frame is structurally unusable.
+
+    Args:
+        field: the offending field (`rgb`, `depth`, `camera.fx`, ...).
+        expected: what a valid frame holds there.
+        got: what arrived.
+    """
+
+    def __init__(self, field: str, expected: str, got: str) -> None:
+        super().__init__(
+            f"camera frame field {field!r}: expected {expected}, got {got}; "
+            "re-render the frame (RenderRequest) or check the sender's camera settings"
+        )
+        self.field, self.expected, self.got = field, expected, got
