@@ -1,0 +1,489 @@
+"""Sandboxed execution of policy code: static check, pre-flight, and a sandbox process.
+
+`Sandbox` owns one child process (`_child.py`) holding the pybullet worlds. Isolation:
+- the static allow-list check (`triplebus.runtime.codecheck`) refuses imports, dunder
+  access, dangerous builtins and members before anything runs;
+- a pre-flight check validates API names, argument counts and literal object names against
+  the scene, so obviously wrong code fails before any motion;
+- the child runs with an empty environment, cwd "/", in a fresh network namespace
+  (`unshare -n`, when the kernel allows it; otherwise socket modules are made unimportable
+  and the check forbids imports anyway), with RLIMIT_AS/FSIZE/CORE and a per-job CPU limit;
+- the parent enforces a hard wall-clock deadline and kills and restarts a child that overruns
+  or dies, so the executor keeps serving.
+"""
+
+from __future__ import annotations
+
+import ast
+import os
+import queue
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from functools import cache
+
+import msgspec
+import numpy as np
+import numpy.typing as npt
+
+from triplebus.runtime.codecheck import check_api_source, check_code
+from triplebus.schemas import ApiDef, CameraInfo, ObjectObservation, WorldState
+from triplebus.services.sim._apidocs import API_DOCS, API_PARAMS, BUILTIN_API_NAMES, DIRECTIONS
+from triplebus.services.sim._errors import SandboxError, UnknownSceneError
+from triplebus.services.sim._protocol import (
+    ErrorReply,
+    ExecJob,
+    ExecReply,
+    Job,
+    ObserveJob,
+    ObserveReply,
+    RenderJob,
+    RenderReply,
+    Reply,
+    ResetJob,
+    StateReply,
+)
+from triplebus.services.sim._scene import SceneSpec, load_scene, scene_names
+
+__all__ = ["Outcome", "Sandbox", "SandboxPool", "network_isolation_available", "preflight"]
+
+
+@dataclass(frozen=True, slots=True)
+class Outcome:
+    """Result of executing policy code (the payload of an `ExecuteResult`)."""
+
+    ok: bool
+    error_kind: str = ""
+    error_message: str = ""
+    error_line: int | None = None
+    final_state: WorldState | None = None
+    api_calls: list[str] = field(default_factory=list)
+    said: list[str] = field(default_factory=list)
+    printed: str = ""
+    sim_time_s: float = 0.0
+    wall_time_s: float = 0.0
+
+    @classmethod
+    def error(cls, kind: str, message: str, line: int | None = None) -> Outcome:
+        return cls(ok=False, error_kind=kind, error_message=message, error_line=line)
+
+
+# --- static checks ---------------------------------------------------------------------------
+
+_NAME_ARGS: dict[str, tuple[int, ...]] = {
+    "get_obj_pose": (0,), "grab": (0,), "get_obj_mass": (0,),
+    "stack_object_on_object": (0, 1), "pick_and_place_next_to": (0, 1),
+}  # fmt: skip
+_DIRECTION_ARGS: dict[str, int] = {"move_gripper_orientation": 0, "pick_and_place_next_to": 2}
+
+
+def _builtin_arity() -> dict[str, tuple[int, int, tuple[str, ...]]]:
+    return {name: (len(p), len(p), p) for name, p in API_PARAMS.items()}
+
+
+def _learned_arity(source: str, name: str) -> tuple[int, int, tuple[str, ...]] | None:
+    for node in ast.parse(source).body:
+        if isinstance(node, ast.FunctionDef) and node.name == name:
+            a = node.args
+            if a.vararg or a.kwarg or a.kwonlyargs or a.posonlyargs:
+                return None
+            names = tuple(x.arg for x in a.args)
+            return len(names) - len(a.defaults), len(names), names
+    return None
+
+
+def preflight(
+    code: str, scene: SceneSpec, apis: Sequence[ApiDef] = ()
+) -> tuple[str, str, int] | None:
+    """Check policy code against the allow-list and the scene before any motion.
+
+    Returns:
+        None when the code may run, else (error_kind, message, line).
+    """
+    learned = {a.name: a for a in apis if not a.builtin and a.source}
+    api_names = BUILTIN_API_NAMES | set(learned)
+    for a in learned.values():
+        bad = check_api_source(a.name, a.source, api_names=api_names)
+        if bad:
+            return "rejected", f"learned API {a.name!r} refused: {bad[0]}", 0
+    violations = check_code(code, api_names=api_names)
+    if violations:
+        v = violations[0]
+        kind = "syntax" if v.message.startswith("syntax error") else "rejected"
+        more = f" (and {len(violations) - 1} more)" if len(violations) > 1 else ""
+        return kind, f"{v.message}{more}", v.line
+    arity = dict(_builtin_arity())
+    for a in learned.values():
+        got = _learned_arity(a.source, a.name)
+        if got is not None:
+            arity[a.name] = got
+    valid_names = scene.all_names()
+    for node in ast.walk(ast.parse(code)):
+        if not (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and isinstance(node.func.value, ast.Name)
+            and node.func.value.id == "pri"
+        ):
+            continue
+        api = node.func.attr
+        shown = API_DOCS[api][0] if api in API_DOCS else f"{api}(...)"
+        if api not in arity:
+            continue
+        required, total, names = arity[api]
+        starred = any(isinstance(a, ast.Starred) for a in node.args) or any(
+            k.arg is None for k in node.keywords
+        )
+        if not starred:
+            given = len(node.args) + len(node.keywords)
+            unknown_kw = [k.arg for k in node.keywords if k.arg not in names]
+            if unknown_kw:
+                return "api_usage", f"pri.{api}: unexpected argument {unknown_kw[0]!r}; " \
+                    f"expected pri.{shown}", node.lineno  # fmt: skip
+            if not required <= given <= total:
+                return (
+                    "api_usage",
+                    f"pri.{api} takes {total} argument(s), {given} given; expected pri.{shown}",
+                    node.lineno,
+                )
+        if api in BUILTIN_API_NAMES:
+            for i in _NAME_ARGS.get(api, ()):
+                arg = node.args[i] if i < len(node.args) and not starred else None
+                if isinstance(arg, ast.Constant) and arg.value not in valid_names:
+                    return (
+                        "unknown_object",
+                        f"unknown object {arg.value!r} in pri.{api}; valid names are: "
+                        + ", ".join(sorted(valid_names)),
+                        node.lineno,
+                    )
+            d = _DIRECTION_ARGS.get(api)
+            if d is not None and d < len(node.args) and not starred:
+                arg = node.args[d]
+                if isinstance(arg, ast.Constant) and (
+                    not isinstance(arg.value, str) or arg.value.strip().lower() not in DIRECTIONS
+                ):
+                    return (
+                        "api_usage",
+                        f"pri.{api}: unknown direction {arg.value!r}; use one of "
+                        + ", ".join(sorted(DIRECTIONS)),
+                        node.lineno,
+                    )
+            if api == "gripper_ctrl" and node.args and isinstance(node.args[0], ast.Constant):
+                if node.args[0].value not in ("open", "close"):
+                    return (
+                        "api_usage",
+                        f"pri.gripper_ctrl: command must be 'open' or 'close', got "
+                        f"{node.args[0].value!r}",
+                        node.lineno,
+                    )
+    return None
+
+
+# --- the sandbox process -----------------------------------------------------------------
+
+
+@cache
+def network_isolation_available() -> bool:
+    """Whether `unshare -n` works here (needs root or unprivileged user namespaces)."""
+    exe = shutil.which("unshare")
+    if exe is None:
+        return False
+    try:
+        r = subprocess.run([exe, "-n", "true"], capture_output=True, timeout=10, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return r.returncode == 0
+
+
+_GRACE_S = 10.0
+_START_TIMEOUT_S = 60.0
+
+
+class Sandbox:
+    """One sandbox process; restarts itself after a crash or a kill. Thread-safe (serial).
+
+    Args:
+        memory_mb: RLIMIT_AS of the child.
+        isolate_network: run the child in a fresh network namespace when possible.
+    """
+
+    def __init__(self, *, memory_mb: int = 2048, isolate_network: bool = True) -> None:
+        self.memory_mb = memory_mb
+        self.isolate_network = isolate_network and network_isolation_available()
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._buf = b""
+        self._lock = threading.Lock()
+        self._encoder = msgspec.json.Encoder()
+        self._decoder = msgspec.json.Decoder(Reply)
+        self.restarts = 0
+        self._scene = "observable"
+
+    # lifecycle -------------------------------------------------------------------------
+
+    def _command(self) -> list[str]:
+        cmd = [sys.executable, "-I", "-m", "triplebus.services.sim._child", str(self.memory_mb)]
+        if self.isolate_network:
+            unshare = shutil.which("unshare")
+            assert unshare is not None
+            cmd = [unshare, "-n", *cmd]
+        return cmd
+
+    def start(self) -> None:
+        """Start the child (if not running) and wait until it has built its first scene."""
+        if self._proc is not None and self._proc.poll() is None:
+            return
+        self._proc = subprocess.Popen(
+            self._command(),
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            env={},
+            cwd="/",
+            start_new_session=True,  # its own process group: a kill takes any children too
+        )
+        self._buf = b""
+        line = self._read_line(time.monotonic() + _START_TIMEOUT_S)
+        if line is None or b"ready" not in line:
+            self._kill()
+            raise SandboxError(
+                "the sandbox process did not start (no ready line within "
+                f"{_START_TIMEOUT_S:.0f} s); run `python -m triplebus.services.sim._child` "
+                "by hand to see why"
+            )
+
+    def close(self) -> None:
+        """Stop the child."""
+        with self._lock:
+            self._kill()
+
+    def __enter__(self) -> Sandbox:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _kill(self) -> None:
+        proc, self._proc = self._proc, None
+        if proc is None:
+            return
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.wait()
+        for stream in (proc.stdin, proc.stdout):
+            if stream is not None:
+                stream.close()
+
+    @property
+    def pid(self) -> int | None:
+        """The child's pid, if it is running."""
+        return None if self._proc is None else self._proc.pid
+
+    # transport ---------------------------------------------------------------------------
+
+    def _read_line(self, deadline: float) -> bytes | None:
+        proc = self._proc
+        assert proc is not None and proc.stdout is not None
+        fd = proc.stdout.fileno()
+        while b"\n" not in self._buf:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            ready, _, _ = select.select([fd], [], [], remaining)
+            if not ready:
+                continue
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                return b""  # EOF: the child died
+            self._buf += chunk
+        line, _, self._buf = self._buf.partition(b"\n")
+        return line
+
+    def _call(self, job: Job, deadline_s: float) -> Reply:
+        """Send a job; on overrun or death kill (and later restart) the child."""
+        with self._lock:
+            self.start()
+            proc = self._proc
+            assert proc is not None and proc.stdin is not None
+            try:
+                proc.stdin.write(self._encoder.encode(job) + b"\n")
+                proc.stdin.flush()
+            except BrokenPipeError:
+                line: bytes | None = b""
+            else:
+                line = self._read_line(time.monotonic() + deadline_s)
+            if line:
+                return self._decoder.decode(line)
+            if line is None:
+                self._kill()
+                self.restarts += 1
+                return ErrorReply(kind="timeout", message=f"no reply within {deadline_s:.3g} s")
+            code = proc.wait()
+            self._kill()
+            self.restarts += 1
+            if code in (-signal.SIGXCPU, -signal.SIGKILL):
+                return ErrorReply(kind="cpu_limit", message="the sandbox hit its CPU limit")
+            return ErrorReply(
+                kind="crash", message=f"the sandbox process died (exit status {code})"
+            )
+
+    # jobs ------------------------------------------------------------------------------------
+
+    def execute(
+        self,
+        code: str,
+        *,
+        scene: str = "observable",
+        reset: bool = True,
+        apis: Sequence[ApiDef] = (),
+        layout_seed: int | None = None,
+        timeout_s: float = 60.0,
+        dry_run: bool = False,
+    ) -> Outcome:
+        """Check and run policy code; never raises for anything the code does.
+
+        Args:
+            code: Python source using `pri`, `np`, `math`.
+            scene: scene name ("observable", "partial").
+            reset: reset the scene first (False continues from the previous job's state).
+            apis: learned APIs (`ApiDef` with `source`) loaded into the namespace.
+            layout_seed: randomized layout instead of the published one.
+            timeout_s: wall-time (and CPU-time) budget of the code.
+            dry_run: only run the static and pre-flight checks.
+        """
+        t0 = time.perf_counter()
+        try:
+            spec = load_scene(scene)
+        except UnknownSceneError as exc:
+            return Outcome.error(exc.kind, str(exc))
+        checked = preflight(code, spec, apis)
+        if checked is not None:
+            kind, message, line = checked
+            return Outcome.error(kind, message, line or None)
+        if dry_run:
+            return Outcome(ok=True, wall_time_s=time.perf_counter() - t0)
+        job = ExecJob(
+            code=code,
+            scene=scene,
+            reset=reset,
+            apis=[(a.name, a.source) for a in apis if not a.builtin and a.source],
+            layout_seed=layout_seed,
+            timeout_s=timeout_s,
+        )
+        reply = self._call(job, timeout_s + _GRACE_S)
+        self._scene = scene
+        wall = time.perf_counter() - t0
+        if isinstance(reply, ExecReply):
+            return Outcome(
+                ok=reply.ok,
+                error_kind=reply.error_kind,
+                error_message=reply.error_message,
+                error_line=reply.error_line,
+                final_state=reply.final_state,
+                api_calls=reply.api_calls,
+                said=reply.said,
+                printed=reply.printed,
+                sim_time_s=reply.sim_time_s,
+                wall_time_s=wall,
+            )
+        if isinstance(reply, ErrorReply):
+            return Outcome(
+                ok=False, error_kind=reply.kind, error_message=reply.message, wall_time_s=wall
+            )
+        return Outcome.error("sandbox", f"unexpected reply {type(reply).__name__}")
+
+    def reset(self, scene: str = "observable", layout_seed: int | None = None) -> WorldState:
+        """Reset a scene; returns its state."""
+        reply = self._call(ResetJob(scene=scene, layout_seed=layout_seed), _START_TIMEOUT_S)
+        if not isinstance(reply, StateReply):
+            raise _as_error(reply)
+        self._scene = scene
+        return reply.state
+
+    def observe(self, scene: str = "observable") -> tuple[list[ObjectObservation], WorldState]:
+        """Ground-truth objects and state of the scene (its current state if it is loaded)."""
+        reply = self._call(ObserveJob(scene=scene), _START_TIMEOUT_S)
+        if not isinstance(reply, ObserveReply):
+            raise _as_error(reply)
+        return reply.objects, reply.state
+
+    def render(
+        self, width: int = 640, height: int = 480
+    ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.float32], CameraInfo]:
+        """RGB-D of the current scene from the calibrated camera."""
+        reply = self._call(RenderJob(width=width, height=height), _START_TIMEOUT_S)
+        if not isinstance(reply, RenderReply):
+            raise _as_error(reply)
+        rgb = np.frombuffer(reply.rgb, dtype=np.uint8).reshape(height, width, 3)
+        depth = np.frombuffer(reply.depth, dtype=np.float32).reshape(height, width)
+        return rgb, depth, reply.camera
+
+
+def _as_error(reply: Reply) -> SandboxError:
+    if isinstance(reply, ErrorReply):
+        return SandboxError(f"sandbox {reply.kind}: {reply.message}")
+    return SandboxError(f"unexpected sandbox reply {type(reply).__name__}")
+
+
+class SandboxPool:
+    """N sandboxes used from N threads (e.g. for re-grounding a task file in parallel).
+
+    Args:
+        workers: number of sandbox processes.
+        memory_mb: RLIMIT_AS of each.
+    """
+
+    def __init__(self, workers: int = 2, *, memory_mb: int = 2048) -> None:
+        self.sandboxes = [Sandbox(memory_mb=memory_mb) for _ in range(max(1, workers))]
+        self._free: queue.Queue[Sandbox] = queue.Queue()
+        for s in self.sandboxes:
+            self._free.put(s)
+
+    def start(self) -> None:
+        """Start every sandbox, in parallel."""
+        threads = [threading.Thread(target=s.start) for s in self.sandboxes]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+
+    @contextmanager
+    def acquire(self) -> Iterator[Sandbox]:
+        """Borrow a free sandbox for a sequence of jobs."""
+        box = self._free.get()
+        try:
+            yield box
+        finally:
+            self._free.put(box)
+
+    def execute(self, code: str, **kwargs: object) -> Outcome:
+        """`Sandbox.execute` on the next free sandbox."""
+        with self.acquire() as box:
+            return box.execute(code, **kwargs)  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        """Stop every sandbox."""
+        for s in self.sandboxes:
+            s.close()
+
+    def __enter__(self) -> SandboxPool:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def known_scenes() -> Iterable[str]:
+    """Scene names accepted by `Sandbox.execute`."""
+    return scene_names()
