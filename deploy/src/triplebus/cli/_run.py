@@ -31,7 +31,7 @@ from triplebus.schemas import (
     topics,
 )
 
-__all__ = ["DEMO_INSTRUCTIONS", "print_episode", "register", "submit"]
+__all__ = ["DEMO_INSTRUCTIONS", "print_episode", "register", "register_bench", "submit"]
 
 # Written for this project in the style of LDIP's observable set: implicit colour and mug
 # references, relative moves, and a second stacking task that can reuse a learned skill.
@@ -251,6 +251,24 @@ def _drain(args: argparse.Namespace) -> int:
         gone = args.instance not in node.peers(args.role)
     print(f"{args.role}/{args.instance}: {'drained' if gone else 'still serving'}")
     return 0 if gone else 1
+
+
+def register_bench(bench_sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = bench_sub.add_parser("pipeline", help="per-stage episode latency with LLM time excluded",
+                             description="Per-stage latency of real episodes through all processes "
+                             "(rules backend; LLM time subtracted), non-LLM overhead per episode, and "
+                             "retrieval latency on a 1,000-demonstration library.")
+    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--demos", type=int, default=1000, help="library size for the retrieval figure")
+    p.add_argument("--out", default="", help="run directory (default runs/bench-pipeline-<time>)")
+    p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
+
+    def run(args: argparse.Namespace) -> int:
+        from triplebus.cli._bench_pipeline import run_bench_pipeline
+
+        return run_bench_pipeline(args.episodes, args.out, args.json, args.demos)
+
+    p.set_defaults(func=run)
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]

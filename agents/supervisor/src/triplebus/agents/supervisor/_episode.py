@@ -281,6 +281,7 @@ class Supervisor:
                                            apis=apis, timeout_s=t.execute), t.execute + 10)
             assert isinstance(exe, ExecuteResult)
             ep.exe = exe
+            ep.stages["sim_policy"] += exe.wall_time_s  # the policy itself, inside "execute"
             if exe.ok:
                 return
             line = f" at line {exe.error_line}" if exe.error_line else ""
