@@ -13,7 +13,30 @@ from pathlib import Path
 
 import msgspec
 from triplebus.runtime import BusConfig, Node
-from triplebus.schemas import Event, topics
+from triplebus.schemas import (
+    CameraFrame,
+    CameraInfo,
+    ChatMessage,
+    Demonstration,
+    EpisodeResult,
+    Event,
+    ExecuteRequest,
+    ExecuteResult,
+    Header,
+    LibraryUpdate,
+    LLMExchange,
+    Message,
+    RetrieveRequest,
+    RetrieveResult,
+    SceneObservation,
+    SimplifyRequest,
+    SimplifyResult,
+    SolveRequest,
+    SolveResult,
+    TaskSubmission,
+    topics,
+)
+from triplebus.services.recorder import McapLog
 
 NS = "rectest"
 
@@ -104,3 +127,118 @@ def publish_events(
         node.publish_raw(topic.key, payload)
         sent.append(payload)
     return sent
+
+
+class Sender:
+    """Builds headers like a node does (msg_id `<name>/<seq>`), with a controllable clock."""
+
+    def __init__(self, name: str, clock: list[int]) -> None:
+        self.name, self.seq, self.clock = name, 0, clock
+
+    def header(self, parent: object | None = None, episode_id: str = "") -> Header:
+        self.seq += 1
+        self.clock[0] += 10_000_000  # 10 ms per message
+        ph = getattr(parent, "header", None)
+        return Header(
+            msg_id=f"{self.name}/{self.seq}",
+            episode_id=ph.episode_id if ph is not None else episode_id,
+            parent_id=ph.msg_id if ph is not None else "",
+            sender=self.name,
+            sent_ns=self.clock[0],
+            seq=self.seq,
+        )
+
+
+def episode_messages(ns: str = NS) -> list[tuple[str, Message]]:
+    """One Triple-S episode as (key, message): a failed first attempt, a retry, success."""
+    clock = [1_700_000_000_000_000_000]
+    cli, sup, simp, lib, sol, sim = (
+        Sender(n, clock) for n in ("cli-1", "sup-1", "simp-1", "lib-1", "sol-1", "sim-1")
+    )
+    scene = SceneObservation(header=sim.header(), scene="observable")
+    out: list[tuple[str, Message]] = []
+
+    def rpc(role: str, req: Message, rep: Message) -> None:
+        out.append((topics.rpc_request(ns, role, f"{role}-1").key, req))
+        out.append((topics.rpc_reply(ns, role, f"{role}-1").key, rep))
+
+    sub = TaskSubmission(
+        header=cli.header(episode_id="ep-1"),
+        task_id="t1",
+        instruction="put the red block on the blue one",
+    )
+    out.append((topics.submit(ns).key, sub))
+    sreq = SimplifyRequest(header=sup.header(sub), instruction=sub.instruction, scene=scene)
+    rpc(
+        "simplifier",
+        sreq,
+        SimplifyResult(header=simp.header(sreq), tasks=["pick red_block", "place on blue_block"]),
+    )
+    ex = LLMExchange(
+        header=simp.header(sreq),
+        role="simplifier",
+        backend="rules",
+        model="rules-v1",
+        messages=[ChatMessage(role="user", content="hi")],
+        response="pick red_block",
+        latency_s=0.01,
+    )
+    out.append((topics.llm(ns, "simplifier", "simplifier-1").key, ex))
+    rreq = RetrieveRequest(header=sup.header(sub), queries=["pick red_block"])
+    demo = Demonstration(id="d1", task="pick a block", code="pick('x')")
+    rpc("library", rreq, RetrieveResult(header=lib.header(rreq), demos=[demo], scores=[0.9]))
+    for attempt, code, ok in ((1, "pick('red')\nboom()", False), (2, "pick('red_block')", True)):
+        q = SolveRequest(
+            header=sup.header(sub),
+            instruction=sub.instruction,
+            tasks=["pick red_block"],
+            scene=scene,
+            attempt=attempt,
+            feedback="" if attempt == 1 else "NameError: boom",
+        )
+        rpc("solver", q, SolveResult(header=sol.header(q), code=code))
+        e = ExecuteRequest(header=sup.header(sub), code=code, layout_seed=3)
+        res = ExecuteResult(
+            header=sim.header(e),
+            ok=ok,
+            error_kind="" if ok else "NameError",
+            error_message="" if ok else "name 'boom' is not defined",
+            error_line=None if ok else 2,
+        )
+        rpc("sim", e, res)
+    frame = CameraFrame(
+        header=sim.header(sub),
+        frame_id="f1",
+        stamp_ns=clock[0],
+        camera=CameraInfo(width=4, height=2, fx=1, fy=1, cx=2, cy=1, world_from_camera=[0.0] * 16),
+        rgb=bytes(range(24)),
+    )
+    out.append((topics.camera(ns, "sim-1").key, frame))
+    out.append(
+        (
+            topics.episode_result(ns).key,
+            EpisodeResult(
+                header=sup.header(sub),
+                task_id="t1",
+                instruction=sub.instruction,
+                outcome="success",
+                attempts=2,
+            ),
+        )
+    )
+    out.append(
+        (
+            topics.library_update(ns).key,
+            LibraryUpdate(header=lib.header(sub), version=2, added=["d2"]),
+        )
+    )
+    return out
+
+
+def write_episode_log(path: Path, ns: str = NS) -> list[tuple[str, Message]]:
+    """An MCAP file holding `episode_messages()` (log time = send time + 1 ms)."""
+    msgs = episode_messages(ns)
+    with McapLog(path) as lg:
+        for key, m in msgs:
+            lg.write(key, msgspec.json.encode(m), m.header.sent_ns + 1_000_000)
+    return msgs

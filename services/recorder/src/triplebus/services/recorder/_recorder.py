@@ -30,6 +30,7 @@ log = logging.getLogger("triplebus.recorder")
 
 _STOP: Any = object()
 _BATCH = 2048
+_POLL_S = 0.005
 
 
 class RecorderStats(msgspec.Struct, kw_only=True):
@@ -70,6 +71,7 @@ class Recorder:
         self._log: McapLog | None = None
         self._file_started = 0.0
         self._pending_bytes = 0
+        self._file_written = 0
         self._closed = False
         self._close_lock = threading.Lock()
         self._run_id = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -136,6 +138,7 @@ class Recorder:
         self.stats.files += 1
         self._file_started = time.monotonic()
         self._pending_bytes = 0
+        self._file_written = 0
         # Each file stands alone: it starts with who is on the bus right now.
         now = time.time_ns()
         for role, inst in self._alive:
@@ -163,6 +166,7 @@ class Recorder:
             key, payload, recv_ns = item
             lg.write(key, payload, recv_ns)
             self.stats.written += 1
+            self._file_written += 1
             self._pending_bytes += len(payload) + 40
         else:
             role, inst, alive, t_ns, _ = item
@@ -173,41 +177,52 @@ class Recorder:
             lg.peer_event(self.ns, role, inst, alive, t_ns)
             self.stats.peer_events += 1
 
+    def _maybe_rotate(self, now: float) -> None:
+        c = self.config
+        assert self._log is not None
+        # The open chunk holds at most chunk_bytes; what is beyond that is already in tell().
+        size = self._log.tell() + min(self._pending_bytes, c.chunk_bytes)
+        too_big = c.rotate_bytes and size >= c.rotate_bytes
+        # An idle bus does not produce a trail of empty files.
+        too_old = c.rotate_s and now - self._file_started >= c.rotate_s and self._file_written
+        if too_big or too_old:
+            self._rotate()
+
     def _loop(self) -> None:
         c = self.config
         deadline = time.monotonic() + c.flush_s
         try:
             while True:
-                try:
-                    item = self._q.get(timeout=max(0.0, deadline - time.monotonic()))
-                except queue.Empty:
-                    item = None
-                stop = item is _STOP
-                if item is not None and not stop:
+                stop = False
+                handled = 0
+                for _ in range(_BATCH):
+                    try:
+                        item = self._q.get_nowait()
+                    except queue.Empty:
+                        break
+                    if item is _STOP:
+                        stop = True
+                        break
                     self._handle(item)
-                    for _ in range(_BATCH):
-                        try:
-                            item = self._q.get_nowait()
-                        except queue.Empty:
-                            break
-                        if item is _STOP:
-                            stop = True
-                            break
-                        self._handle(item)
+                    handled += 1
+                    if handled % 256 == 0:
+                        self._maybe_rotate(time.monotonic())
                 if stop:
                     return
                 now = time.monotonic()
+                if handled == 0:
+                    # Poll instead of waking per message: a sparse stream then costs the
+                    # recorder one wake-up per _POLL_S, not one per message, which keeps it
+                    # off the CPU that the publishers' latency depends on.
+                    time.sleep(max(0.0, min(_POLL_S, deadline - now)))
+                    now = time.monotonic()
                 assert self._log is not None
                 if now >= deadline:
                     if self._log.flush():
                         self.stats.flushes += 1
                     self._pending_bytes = 0
                     deadline = now + c.flush_s
-                size = self._log.tell() + self._pending_bytes
-                too_big = c.rotate_bytes and size >= c.rotate_bytes
-                too_old = c.rotate_s and now - self._file_started >= c.rotate_s
-                if too_big or too_old:
-                    self._rotate()
+                self._maybe_rotate(now)
         except BaseException as exc:  # surfaced by close() / run(); the file keeps what was flushed
             log.exception("recorder writer failed")
             self.error = exc
