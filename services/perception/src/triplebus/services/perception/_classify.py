@@ -56,8 +56,12 @@ _IDEAL: Final = {
     "hexagon": (3 * math.sqrt(3) / (2 * math.pi), 0.0, 0.0, 0.0885),
     "circle": (1.0, 0.0, 0.0, 0.0),
 }
-_SIGMA: Final = (0.08, 0.03, 0.03, 0.02)
-_UNKNOWN_DISTANCE = 25.0  # squared normalised distance beyond which no shape fits
+# Feature spreads (fill, harmonics) for a perfectly resolved outline, and how fast they grow
+# with the pixel size relative to the face (coarse pixels round the corners off, pulling every
+# shape toward a circle and the fill ratio of circles down).
+_SIGMA_BASE: Final = np.array([0.04, 0.015, 0.015, 0.012])
+_SIGMA_PER_PIXEL: Final = np.array([2.0, 0.9, 0.9, 0.6])
+_UNKNOWN_DISTANCE = 30.0  # squared normalised distance beyond which no shape fits
 _VERTICES: Final = {"triangle": 3, "square": 4, "hexagon": 6}
 # Angle of a vertex from the shape's local x axis at yaw 0 (the sim's meshes: triangle and
 # hexagon have a vertex on +y, the cube's corners sit at 45 degrees).
@@ -128,11 +132,14 @@ def _harmonic(poly: npt.NDArray[np.float64], c: npt.NDArray[np.float64], n: int)
     return complex(np.sum(w * r * np.exp(1j * n * th)) / np.sum(w * r))
 
 
-def fit_shape(poly: npt.NDArray[np.float64], edge_offset: float = 0.0) -> ShapeFit | None:
+def fit_shape(
+    poly: npt.NDArray[np.float64], edge_offset: float = 0.0, pixel_size: float = 0.0
+) -> ShapeFit | None:
     """Classify a closed top-face outline given in world metres (N x 2, N >= 8).
 
     `edge_offset` (m) is how far the true edge lies outside the outline (a traced contour
     runs through boundary pixel centres); area and enclosing radius are corrected by it.
+    `pixel_size` (m on the face) widens the feature tolerances for coarsely sampled faces.
 
     Features: fill ratio and the 3-, 4-, 6-fold radial harmonics, compared with each ideal
     shape's; the nearest wins, and its share of the likelihood is the confidence. Yaw comes
@@ -156,7 +163,9 @@ def fit_shape(poly: npt.NDArray[np.float64], edge_offset: float = 0.0) -> ShapeF
     pts = mm.reshape(-1, 2).astype(np.float64)
     h = {n: _harmonic(pts, c, n) for n in (3, 4, 6)}
     feat = np.array([fill, abs(h[3]), abs(h[4]), abs(h[6])])
-    dist = {s: float(np.sum(((feat - np.array(f)) / np.array(_SIGMA)) ** 2)) for s, f in _IDEAL.items()}
+    rel = pixel_size * 1000.0 / max(2.0 * radius, 1e-6)
+    sigma = _SIGMA_BASE + _SIGMA_PER_PIXEL * rel
+    dist = {s: float(np.sum(((feat - np.array(f)) / sigma) ** 2)) for s, f in _IDEAL.items()}
     shape = min(dist, key=dist.__getitem__)
     best = dist[shape]
     like = {s: math.exp(-(d - best) / 2) for s, d in dist.items()}

@@ -278,7 +278,7 @@ def _block(
     centre = world.mean(axis=0)
     t = camera.world_from_camera
     rng = math.dist((t[3], t[7], t[11]), (centre[0], centre[1], p.table_z + level))
-    fit = fit_shape(world, edge_offset=0.5 / _UPSAMPLE * rng / camera.fx)
+    fit = fit_shape(world, edge_offset=0.5 / _UPSAMPLE * rng / camera.fx, pixel_size=rng / camera.fx)
     if fit is None:
         return None
     notes: list[str] = []
@@ -359,10 +359,13 @@ def _name(raws: list[_Raw], scene: str, hints: Sequence[ObjectObservation]) -> l
     for i in order:
         r = raws[i]
         name, aliases = names[i]
+        # Plain floats: numpy scalars do not encode on the wire.
+        x, y, z = (round(float(v), 5) for v in r.position)
+        sx, sy, sz = (round(float(v), 5) for v in r.size)
         obs = ObjectObservation(
             name=name, kind="mug" if r.kind == "mug" else "block", color=r.color,
-            shape=r.shape, aliases=aliases, position=r.position, yaw=r.yaw, size=r.size,
-            confidence=round(min(max(r.confidence, 0.0), 1.0), 3),
+            shape=r.shape, aliases=aliases, position=(x, y, z), yaw=round(float(r.yaw), 5),
+            size=(sx, sy, sz), confidence=round(float(min(max(r.confidence, 0.0), 1.0)), 3),
             fixed=True if r.kind == "mug" else None,
         )  # fmt: skip
         out.append(Detection(obs, r.outline_px, r.occluded, tuple(r.notes)))
@@ -469,4 +472,4 @@ def perceive(
     if valid_frac < 0.5:
         notes.append(f"only {valid_frac:.0%} of pixels have a depth")
         confidence *= valid_frac
-    return Perception(scene, detections, round(confidence, 3), notes, frame_id)
+    return Perception(scene, detections, round(float(confidence), 3), notes, frame_id)
