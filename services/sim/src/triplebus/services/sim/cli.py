@@ -1,0 +1,331 @@
+"""`triplebus sim exec|reground` and `triplebus bench sim` (also `python -m triplebus.services.sim`).
+
+Progress goes to stderr (rich); `--json` prints exactly one JSON object on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["build_parser", "main", "register", "register_bench"]
+
+_DEFAULT_LDIP = Path("../shared/ldip/LDIP1_v1.json")
+
+
+def register(subparsers: Any) -> None:
+    """Add the `sim` subcommand group (`exec`, `reground`) to a subparsers object."""
+    sim = subparsers.add_parser("sim", help="run policy code in the simulator, re-ground goals")
+    _add_actions(sim.add_subparsers(dest="sim_command", required=True, metavar="ACTION"))
+
+
+def _add_actions(sub: Any) -> None:
+    p = sub.add_parser("exec", help="execute a policy file in the sandboxed simulator")
+    p.add_argument("file", type=Path, help="Python policy code using `pri`, `np`, `math`")
+    p.add_argument("--scene", default="observable", help="observable | partial")
+    p.add_argument("--seed", type=int, default=None, help="randomized layout seed")
+    p.add_argument("--timeout", type=float, default=60.0, help="wall-time budget (s)")
+    p.add_argument("--render", type=Path, default=None, help="write the final view as PNG")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_exec)
+
+    p = sub.add_parser("reground", help="execute every reference code of an LDIP task file")
+    p.add_argument("file", type=Path, help="LDIP task file (JSON), read in place")
+    p.add_argument("--out", type=Path, default=None, help="write re-grounded goals here")
+    p.add_argument("--workers", type=int, default=2, help="sandbox processes (default 2)")
+    p.add_argument("--scene", default="observable", help="observable | partial")
+    p.add_argument(
+        "--chain",
+        default="auto",
+        help="task indices also run after their predecessor without reset, comma-separated; "
+        "'auto' = 63,66 for a 224-task observable file (LDIP1_v1), 'none' = no chaining",
+    )
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_reground)
+
+
+def register_bench(bench_subparsers: Any) -> None:
+    """Add `sim` under `triplebus bench`."""
+    p = bench_subparsers.add_parser(
+        "sim", help="wall time per reference task, and the speed-up of 2 workers"
+    )
+    p.add_argument("--file", type=Path, default=_DEFAULT_LDIP, help="LDIP task file")
+    p.add_argument("--limit", type=int, default=0, help="only the first N tasks (0 = all)")
+    p.add_argument("--workers", type=int, default=2, help="parallel run's workers (default 2)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Standalone parser: `python -m triplebus.services.sim exec|reground ...` / `bench sim`."""
+    parser = argparse.ArgumentParser(prog="python -m triplebus.services.sim")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_actions(sub)
+    bench = sub.add_parser("bench", help="benchmarks")
+    register_bench(bench.add_subparsers(dest="bench", required=True, metavar="WHAT"))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of `python -m triplebus.services.sim`."""
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+# --- helpers ---------------------------------------------------------------------------------
+
+
+def _err(msg: str) -> None:
+    from rich.console import Console
+
+    Console(stderr=True).print(msg, highlight=False)
+
+
+def _progress(total: int, label: str) -> Any:
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    return Progress(
+        f"[bold]{label}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        transient=True,
+        console=_stderr_console(),
+    )
+
+
+def _stderr_console() -> Any:
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+def _emit_json(obj: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(obj, default=float) + "\n")
+    sys.stdout.flush()
+
+
+# --- sim exec --------------------------------------------------------------------------------
+
+
+def _cmd_exec(args: argparse.Namespace) -> int:
+    from triplebus.services.sim._executor import Sandbox
+    from triplebus.services.sim.reground import strip_fence
+
+    try:
+        code = strip_fence(args.file.read_text(encoding="utf-8"))
+    except OSError as exc:
+        _err(f"[red]cannot read {args.file}: {exc}")
+        return 2
+    with Sandbox() as box:
+        out = box.execute(code, scene=args.scene, layout_seed=args.seed, timeout_s=args.timeout)
+        rendered = ""
+        if args.render is not None and out.final_state is not None:
+            from PIL import Image
+
+            rgb, _, _ = box.render()
+            Image.fromarray(rgb).save(args.render)
+            rendered = str(args.render)
+    result: dict[str, Any] = {
+        "ok": out.ok,
+        "error_kind": out.error_kind,
+        "error_message": out.error_message,
+        "error_line": out.error_line,
+        "final_state": None,
+        "api_calls": out.api_calls,
+        "said": out.said,
+        "printed": out.printed,
+        "sim_time_s": out.sim_time_s,
+        "wall_time_s": out.wall_time_s,
+        "render": rendered,
+        "network_isolated": box.isolate_network,
+    }
+    if out.final_state is not None:
+        import msgspec
+
+        result["final_state"] = msgspec.to_builtins(out.final_state)
+    if args.json:
+        _emit_json(result)
+    else:
+        _print_exec(result)
+    return 0 if out.ok else 1
+
+
+def _print_exec(r: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    if r["ok"]:
+        con.print(f"[green]ok[/] in {r['wall_time_s']:.2f} s wall, {r['sim_time_s']:.2f} s sim")
+    else:
+        where = f" (line {r['error_line']})" if r["error_line"] else ""
+        con.print(f"[red]{r['error_kind']}{where}[/]: {r['error_message']}")
+    if r["said"]:
+        con.print("said: " + " | ".join(r["said"]))
+    if r["printed"]:
+        con.print("printed:\n" + r["printed"].rstrip())
+    state = r["final_state"]
+    if state:
+        t = Table(title=f"final state (gripper {state['gripper_state']})")
+        for col in ("object", "x", "y", "z"):
+            t.add_column(col)
+        t.add_row("flange (base)", *(f"{v:.4f}" for v in state["gripper_pos"]))
+        for name, pose in state["objects"].items():
+            t.add_row(name, *(f"{v:.4f}" for v in pose["position"]))
+        con.print(t)
+    if r["render"]:
+        con.print(f"rendered to {r['render']}")
+
+
+# --- sim reground ----------------------------------------------------------------------------
+
+
+def _chain(arg: str, n_tasks: int, scene: str) -> list[int]:
+    from triplebus.services.sim.reground import LDIP1_ARM_DEPENDENT
+
+    if arg == "none":
+        return []
+    if arg == "auto":
+        return list(LDIP1_ARM_DEPENDENT) if n_tasks == 224 and scene == "observable" else []
+    return [int(x) for x in arg.split(",") if x.strip()]
+
+
+def _cmd_reground(args: argparse.Namespace) -> int:
+    from triplebus.services.sim.reground import load_ldip, reground
+
+    try:
+        n = len(load_ldip(args.file))
+    except (OSError, ValueError, KeyError) as exc:
+        _err(f"[red]cannot read task file {args.file}: {exc}")
+        return 2
+    chain = _chain(args.chain, n, args.scene)
+    with _progress(n, "re-grounding") as progress:
+        task = progress.add_task("tasks", total=n)
+        report = reground(
+            args.file,
+            scene=args.scene,
+            workers=args.workers,
+            chain=chain,
+            on_done=lambda run: progress.advance(task),
+        )
+    if args.out is not None:
+        report.write_goals(args.out)
+    figures = report.as_dict()
+    figures["out"] = str(args.out) if args.out else ""
+    if args.json:
+        _emit_json(figures)
+    else:
+        _print_reground(figures)
+    return 0 if report.n_executed == report.n else 1
+
+
+def _print_reground(f: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    con.print(
+        f"executed {f['executed']}/{f['tasks']} ({100 * f['execute_rate']:.1f} %) with "
+        f"{f['workers']} workers in {f['wall_time_s']:.1f} s"
+    )
+    for fail in f["failures"]:
+        con.print(f"  [red]task {fail['index']}[/]: {fail['kind']} (line {fail['line']}): "
+                  f"{fail['message']}")  # fmt: skip
+    t = Table(title="fidelity: our goals vs published goals (published L1 metric)")
+    for col in ("family", "n", "within 0.05", "mean L1", "median L1", "mean L2"):
+        t.add_column(col, justify="right")
+    rows = [("overall", f["fidelity"]), *f["fidelity_per_family"].items()]
+    for name, v in rows:
+        t.add_row(name, str(v["n"]), f"{100 * v['match_rate']:.1f} %", f"{v['mean_l1']:.4f}",
+                  f"{v['median_l1']:.4f}", f"{v['mean_l2']:.4f}")  # fmt: skip
+    con.print(t)
+    for c in f["chained"]:
+        reset = "-" if c["reset_l1"] is None else f"{c['reset_l1']:.4f}"
+        chained = "-" if c["chained_l1"] is None else f"{c['chained_l1']:.4f}"
+        con.print(f"task {c['index']} (depends on the previous arm pose): L1 from reset "
+                  f"{reset}, after the previous task {chained}")  # fmt: skip
+    if f["out"]:
+        con.print(f"goals written to {f['out']}")
+
+
+# --- bench sim -------------------------------------------------------------------------------
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from triplebus.services.sim._executor import SandboxPool
+    from triplebus.services.sim.reground import load_ldip, reground
+
+    if not args.file.is_file():
+        _err(f"[red]task file {args.file} not found; pass --file PATH")
+        return 2
+    tasks = load_ldip(args.file)
+    path = args.file
+    if args.limit:
+        import tempfile
+
+        raw = json.loads(args.file.read_text(encoding="utf-8"))[: args.limit]
+        tmp = tempfile.NamedTemporaryFile("w", suffix=".json", delete=False)  # noqa: SIM115
+        with tmp:
+            json.dump(raw, tmp)
+        path = Path(tmp.name)
+        tasks = tasks[: args.limit]
+    results: dict[str, Any] = {"file": str(args.file), "tasks": len(tasks)}
+    try:
+        for workers in (1, args.workers):
+            pool = SandboxPool(workers)
+            t_start = time.perf_counter()
+            pool.start()
+            startup = time.perf_counter() - t_start
+            try:
+                with _progress(len(tasks), f"{workers} worker(s)") as progress:
+                    bar = progress.add_task("tasks", total=len(tasks))
+                    report = reground(path, pool=pool,
+                                      on_done=lambda run: progress.advance(bar))  # fmt: skip
+            finally:
+                pool.close()
+            walls = [r.outcome.wall_time_s for r in report.runs]
+            results[f"workers_{workers}"] = {
+                "workers": workers,
+                "startup_s": startup,
+                "wall_time_s": report.wall_time_s,
+                "tasks_per_s": len(walls) / report.wall_time_s if report.wall_time_s else 0.0,
+                "task_mean_s": statistics.fmean(walls),
+                "task_median_s": statistics.median(walls),
+                "task_p95_s": sorted(walls)[int(0.95 * (len(walls) - 1))],
+                "task_max_s": max(walls),
+                "executed": report.n_executed,
+                "sim_time_total_s": sum(r.outcome.sim_time_s for r in report.runs),
+            }
+    finally:
+        if path != args.file:
+            path.unlink(missing_ok=True)
+    one = results["workers_1"]["wall_time_s"]
+    many = results[f"workers_{args.workers}"]["wall_time_s"]
+    results["speedup"] = one / many if many else 0.0
+    if args.json:
+        _emit_json(results)
+    else:
+        from rich.console import Console
+        from rich.table import Table
+
+        t = Table(title=f"bench sim: {len(tasks)} reference tasks of {args.file.name}")
+        for col in ("workers", "total s", "tasks/s", "mean s", "median s", "p95 s", "max s",
+                    "executed"):  # fmt: skip
+            t.add_column(col, justify="right")
+        for key in ("workers_1", f"workers_{args.workers}"):
+            v = results[key]
+            t.add_row(str(v["workers"]), f"{v['wall_time_s']:.1f}", f"{v['tasks_per_s']:.2f}",
+                      f"{v['task_mean_s']:.3f}", f"{v['task_median_s']:.3f}",
+                      f"{v['task_p95_s']:.3f}", f"{v['task_max_s']:.3f}",
+                      f"{v['executed']}/{len(tasks)}")  # fmt: skip
+        con = Console()
+        con.print(t)
+        con.print(f"speed-up with {args.workers} workers: {results['speedup']:.2f}x")
+    return 0
