@@ -5,7 +5,6 @@ from __future__ import annotations
 import ast
 
 import pytest
-
 from triplebus.runtime.codecheck import (
     CodeCheckError,
     assert_safe,

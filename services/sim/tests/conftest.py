@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-
 from triplebus.services.sim import Sandbox, SimWorld, load_scene
 
 

@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from triplebus.services.sim import cli
 
 

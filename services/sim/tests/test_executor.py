@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from triplebus.schemas import ApiDef
 from triplebus.services.sim import Sandbox, load_scene, preflight
 

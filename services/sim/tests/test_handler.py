@@ -5,7 +5,6 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-
 from triplebus.runtime import load_config
 from triplebus.schemas import (
     CameraFrame,
@@ -89,7 +88,6 @@ def test_config_forbids_unknown_fields(tmp_path) -> None:  # type: ignore[no-unt
     bad = tmp_path / "bad.toml"
     bad.write_text('memroy_mb = 1\n[node]\nrole = "sim"\n')
     import pytest
-
     from triplebus.runtime import ConfigError
 
     with pytest.raises(ConfigError, match="memroy_mb"):

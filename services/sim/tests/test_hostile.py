@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from triplebus.services.sim import Sandbox
 
 # Refused by the static check or the pre-flight (never reach the sandbox process).

@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from triplebus.services.sim import (
     ApiUsageError,
     RobotAPI,
@@ -34,7 +33,7 @@ def test_scene_files_hold_the_ldip_layout() -> None:
 
 
 def test_unknown_names_list_the_valid_ones() -> None:
-    with pytest.raises(UnknownObjectError, match="valid names are: .*hexagon_block"):
+    with pytest.raises(UnknownObjectError, match=r"valid names are: .*hexagon_block"):
         load_scene("observable").resolve("purple_block")
     with pytest.raises(UnknownSceneError, match="observable"):
         load_scene("nowhere")
@@ -75,7 +74,7 @@ def test_move_reaches_the_target_and_keeps_orientation(world: SimWorld) -> None:
     pos, quat = pri.get_current_pose()
     pri.move(pos + np.array([0.05, 0.1, -0.05]), quat)
     new_pos, new_quat = pri.get_current_pose()
-    assert np.abs(new_pos - (pos + [0.05, 0.1, -0.05])).sum() < 0.005
+    assert np.abs(new_pos - (pos + np.array([0.05, 0.1, -0.05]))).sum() < 0.005
     assert abs(float(np.dot(new_quat, quat))) > 0.999
     assert world.sim_time > 0
 

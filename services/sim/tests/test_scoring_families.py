@@ -6,7 +6,6 @@ import json
 import math
 
 import pytest
-
 from triplebus.schemas import Goal, ObjectPose, WorldState
 from triplebus.services.sim import load_scene
 from triplebus.services.sim.families import FAMILIES, classify_family
@@ -76,9 +75,8 @@ def test_goal_from_state_keeps_scored_objects() -> None:
 
 
 def test_aggregate_sr_err_esr() -> None:
-    s = aggregate(
-        [TaskScore(True, 0.01), TaskScore(True, 0.2), TaskScore(False, 0.03), TaskScore(False, None)]
-    )
+    scores = [TaskScore(True, 0.01), TaskScore(True, 0.2), TaskScore(False, 0.03)]
+    s = aggregate([*scores, TaskScore(False, None)])
     assert (s.n, s.n_executed, s.n_success) == (4, 2, 2)
     assert s.sr == 0.5 and s.esr == 0.5
     assert s.err == pytest.approx((0.01 + 0.2 + 0.03) / 3)

@@ -32,9 +32,9 @@ from triplebus.runtime.errors import TriplebusError
 
 __all__ = [
     "ALLOWED_MODULE_IMPORTS",
-    "CodeCheckError",
     "SAFE_BUILTIN_NAMES",
     "SAFE_EXCEPTION_NAMES",
+    "CodeCheckError",
     "Violation",
     "assert_safe",
     "check_api_source",
@@ -327,7 +327,7 @@ def _mark_robot_attribute_bases(tree: ast.AST) -> None:
     # Likewise `np.linalg` is only allowed as the base of `np.linalg.norm`.
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name | ast.Attribute):
-            node.value._tb_parent_attr = True  # type: ignore[attr-defined]
+            setattr(node.value, "_tb_parent_attr", True)  # noqa: B010 - ad-hoc AST mark
 
 
 def check_code(

@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.services.sim._apidocs import API_DOCS, DIRECTIONS, OBJ_POSE_Z_OFFSET
 from triplebus.services.sim._errors import ApiUsageError
 

@@ -21,23 +21,22 @@ import sys
 os.environ["OPENBLAS_NUM_THREADS"] = "1"
 os.environ["OMP_NUM_THREADS"] = "1"
 
-import ast  # noqa: E402
-import math  # noqa: E402
-import resource  # noqa: E402
-import signal  # noqa: E402
-import time  # noqa: E402
-import traceback  # noqa: E402
-from types import FrameType, TracebackType  # noqa: E402
-from typing import Any  # noqa: E402
+import ast
+import math
+import resource
+import signal
+import time
+import traceback
+from types import FrameType, TracebackType
+from typing import Any
 
-import msgspec  # noqa: E402
-import numpy as np  # noqa: E402
-
-from triplebus.runtime.codecheck import SAFE_BUILTIN_NAMES, strip_allowed_imports  # noqa: E402
-from triplebus.services.sim._api import RobotAPI  # noqa: E402
-from triplebus.services.sim._errors import SimError  # noqa: E402
-from triplebus.services.sim._observe import ground_truth_objects  # noqa: E402
-from triplebus.services.sim._protocol import (  # noqa: E402
+import msgspec
+import numpy as np
+from triplebus.runtime.codecheck import SAFE_BUILTIN_NAMES, strip_allowed_imports
+from triplebus.services.sim._api import RobotAPI
+from triplebus.services.sim._errors import SimError
+from triplebus.services.sim._observe import ground_truth_objects
+from triplebus.services.sim._protocol import (
     ErrorReply,
     ExecJob,
     ExecReply,
@@ -50,8 +49,8 @@ from triplebus.services.sim._protocol import (  # noqa: E402
     ResetJob,
     StateReply,
 )
-from triplebus.services.sim._scene import load_scene  # noqa: E402
-from triplebus.services.sim._world import SimWorld  # noqa: E402
+from triplebus.services.sim._scene import load_scene
+from triplebus.services.sim._world import SimWorld
 
 __all__ = ["CpuLimit", "WallTimeout", "main"]
 
@@ -59,11 +58,11 @@ POLICY_FILE = "<policy>"
 _MAX_PRINT = 64 * 1024
 
 
-class WallTimeout(BaseException):  # noqa: N818 - BaseException so policy code cannot catch it
+class WallTimeout(BaseException):
     """The job ran past its wall-clock budget."""
 
 
-class CpuLimit(BaseException):  # noqa: N818
+class CpuLimit(BaseException):
     """The job used more CPU time than its budget."""
 
 
@@ -124,12 +123,14 @@ class _Child:
                 case ExecJob():
                     return self.execute(job)
                 case ResetJob(scene=scene, layout_seed=seed):
-                    w = self.world(scene)
-                    w.reset(seed)
-                    self.current = w
-                    return StateReply(scene=scene, state=w.world_state())
+                    fresh = self.world(scene)
+                    fresh.reset(seed)
+                    self.current = fresh
+                    return StateReply(scene=scene, state=fresh.world_state())
                 case ObserveJob(scene=scene):
-                    w = self.current if self.current and self.current.spec.name == scene else None
+                    w: SimWorld | None = self.current
+                    if w is not None and w.spec.name != scene:
+                        w = None
                     if w is None:
                         w = self.world(scene)
                         w.reset()
@@ -196,7 +197,7 @@ class _Child:
             line = _policy_line(exc.__traceback__)
         except NameError as exc:
             kind, message, line = "name_error", str(exc), _policy_line(exc.__traceback__)
-        except Exception as exc:  # noqa: BLE001 - any error of user code becomes a typed result
+        except Exception as exc:
             kind = "runtime_error"
             message = f"{type(exc).__name__}: {exc}"
             line = _policy_line(exc.__traceback__)

@@ -1,11 +1,11 @@
 """Typed errors of the simulator service (all under `triplebus.runtime.TriplebusError`).
 
-    SimError
-    ├── UnknownObjectError   an object name the scene does not have (lists the valid names)
-    ├── ApiUsageError        wrong argument count/type/value for a robot API (shows the signature)
-    ├── UnreachableError     a target pose the arm cannot reach
-    ├── UnknownSceneError    a scene name without a scene file
-    └── SandboxError         the sandbox process could not be started or talked to
+SimError
+├── UnknownObjectError   an object name the scene does not have (lists the valid names)
+├── ApiUsageError        wrong argument count/type/value for a robot API (shows the signature)
+├── UnreachableError     a target pose the arm cannot reach
+├── UnknownSceneError    a scene name without a scene file
+└── SandboxError         the sandbox process could not be started or talked to
 """
 
 from __future__ import annotations

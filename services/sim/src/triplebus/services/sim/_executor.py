@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import ast
+import contextlib
 import os
 import queue
 import select
@@ -32,7 +33,6 @@ from functools import cache
 import msgspec
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.runtime.codecheck import check_api_source, check_code
 from triplebus.schemas import ApiDef, CameraInfo, ObjectObservation, WorldState
 from triplebus.services.sim._apidocs import API_DOCS, API_PARAMS, BUILTIN_API_NAMES, DIRECTIONS
@@ -175,14 +175,17 @@ def preflight(
                         + ", ".join(sorted(DIRECTIONS)),
                         node.lineno,
                     )
-            if api == "gripper_ctrl" and node.args and isinstance(node.args[0], ast.Constant):
-                if node.args[0].value not in ("open", "close"):
-                    return (
-                        "api_usage",
-                        f"pri.gripper_ctrl: command must be 'open' or 'close', got "
-                        f"{node.args[0].value!r}",
-                        node.lineno,
-                    )
+            first = node.args[0] if node.args else None
+            if (
+                api == "gripper_ctrl"
+                and isinstance(first, ast.Constant)
+                and first.value not in ("open", "close")
+            ):
+                return (
+                    "api_usage",
+                    f"pri.gripper_ctrl: command must be 'open' or 'close', got {first.value!r}",
+                    node.lineno,
+                )
     return None
 
 
@@ -275,10 +278,8 @@ class Sandbox:
         if proc is None:
             return
         if proc.poll() is None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
         proc.wait()
         for stream in (proc.stdin, proc.stdout):
             if stream is not None:

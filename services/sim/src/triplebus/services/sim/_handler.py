@@ -8,7 +8,6 @@ from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 import msgspec
-
 from triplebus.runtime import NodeConfig
 from triplebus.runtime.errors import TriplebusError
 from triplebus.schemas import (
@@ -197,7 +196,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
 
     try:
-        return run_service(
+        return run_service(  # type: ignore[type-var]  # frozen `node` vs the Protocol's
             "triplebus-sim", "sim", SimConfig, build, argv, concurrency=lambda cfg: 1
         )
     finally:

@@ -54,7 +54,7 @@ def ground_truth_observation(world: SimWorld, *, header: Header) -> SceneObserva
         frame_id="world",
         confidence=1.0,
         notes=[
-            "positions are world metres (table top z = %.3f); robot base at %s"
-            % (world.spec.table_top_z, list(world.spec.robot_base))
+            f"positions are world metres (table top z = {world.spec.table_top_z:.3f}); "
+            f"robot base at {list(world.spec.robot_base)}"
         ],
     )

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import msgspec
-
 from triplebus.schemas import CameraInfo, ObjectObservation, WorldState
 
 __all__ = [

@@ -6,7 +6,6 @@ from functools import cache
 
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.schemas import CameraInfo
 from triplebus.services.sim._scene import load_scene
 from triplebus.services.sim._world import SimWorld

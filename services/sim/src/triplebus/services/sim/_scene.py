@@ -101,12 +101,12 @@ def _object(raw: dict[str, Any]) -> ObjectSpec:
         aliases=tuple(raw.get("aliases", ())),
         goal_key=raw.get("goal_key", ""),
         color=raw["color"],
-        rgba=tuple(raw["rgba"]),  # type: ignore[arg-type]
+        rgba=tuple(raw["rgba"]),
         shape=raw["shape"],
         visual=raw["visual"],
-        position=tuple(raw["position"]),  # type: ignore[arg-type]
+        position=tuple(raw["position"]),
         yaw=math.radians(raw["yaw_deg"]),
-        size=tuple(raw["size"]),  # type: ignore[arg-type]
+        size=tuple(raw["size"]),
         mass=float(raw["mass"]),
         fixed=bool(raw["fixed"]),
     )
@@ -115,7 +115,9 @@ def _object(raw: dict[str, Any]) -> ObjectSpec:
 def scene_names() -> list[str]:
     """Names of the scenes shipped with the package."""
     folder = resources.files("triplebus.services.sim") / "scenes"
-    return sorted(p.name.removesuffix(".json") for p in folder.iterdir() if p.name.endswith(".json"))
+    return sorted(
+        p.name.removesuffix(".json") for p in folder.iterdir() if p.name.endswith(".json")
+    )
 
 
 @cache
@@ -129,7 +131,7 @@ def load_scene(name: str) -> SceneSpec:
         name=raw["name"],
         description=raw.get("description", ""),
         table_top_z=float(raw["table_top_z"]),
-        robot_base=tuple(raw["robot_base"]),  # type: ignore[arg-type]
-        home_flange=tuple(raw["home_flange"]),  # type: ignore[arg-type]
+        robot_base=tuple(raw["robot_base"]),
+        home_flange=tuple(raw["home_flange"]),
         objects=tuple(_object(o) for o in raw["objects"]),
     )

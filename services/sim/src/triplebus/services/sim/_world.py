@@ -16,7 +16,6 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as pb
 import pybullet_data
-
 from triplebus.schemas import CameraInfo, ObjectPose, WorldState
 from triplebus.services.sim._apidocs import OBJ_POSE_Z_OFFSET
 from triplebus.services.sim._errors import UnreachableError
@@ -25,6 +24,7 @@ from triplebus.services.sim._scene import ObjectSpec, SceneSpec
 __all__ = ["GRIP_OFFSET", "OBJ_POSE_Z_OFFSET", "SimWorld", "camera_info"]
 
 FloatArray = npt.NDArray[np.float64]
+Vec = Sequence[float] | FloatArray
 
 GRIP_OFFSET = 0.11
 """Grip point distance below the flange (m)."""
@@ -46,7 +46,7 @@ _REACH_TOLERANCE = 0.02
 _TABLE_PENETRATION = 0.02
 
 
-def _qmul(a: Sequence[float], b: Sequence[float]) -> FloatArray:
+def _qmul(a: Vec, b: Vec) -> FloatArray:
     """Hamilton product of two quaternions in pybullet's [x, y, z, w] order."""
     ax, ay, az, aw = a
     bx, by, bz, bw = b
@@ -60,11 +60,11 @@ def _qmul(a: Sequence[float], b: Sequence[float]) -> FloatArray:
     )
 
 
-def _qinv(q: Sequence[float]) -> FloatArray:
+def _qinv(q: Vec) -> FloatArray:
     return np.array([-q[0], -q[1], -q[2], q[3]])
 
 
-def _yaw_of(q_xyzw: Sequence[float]) -> float:
+def _yaw_of(q_xyzw: Vec) -> float:
     x, y, z, w = q_xyzw
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
@@ -90,13 +90,13 @@ def _slerp(a: FloatArray, b: FloatArray, t: float) -> FloatArray:
 _Q_DOWN = _qmul([1.0, 0.0, 0.0, 0.0], [0.0, 0.0, math.sin(-math.pi / 8), math.cos(-math.pi / 8)])
 
 
-def api_to_flange_quat(q_wxyz: Sequence[float]) -> FloatArray:
+def api_to_flange_quat(q_wxyz: Vec) -> FloatArray:
     """API quaternion [w, x, y, z] (relative to pointing down) -> flange world [x, y, z, w]."""
     w, x, y, z = q_wxyz
     return _qmul([x, y, z, w], _Q_DOWN)
 
 
-def flange_to_api_quat(q_xyzw: Sequence[float]) -> FloatArray:
+def flange_to_api_quat(q_xyzw: Vec) -> FloatArray:
     """Flange world [x, y, z, w] -> API quaternion [w, x, y, z]."""
     x, y, z, w = _qmul(q_xyzw, _qinv(_Q_DOWN))
     q = np.array([w, x, y, z])
@@ -322,7 +322,8 @@ class SimWorld:
         # a reset does not depend on what the previous program did.
         pb.removeConstraint(self._gear, physicsClientId=c)
         self._gear = self._make_gear()
-        self.spec = self.base_spec if layout_seed is None else self.base_spec.randomized(layout_seed)
+        spec = self.base_spec
+        self.spec = spec if layout_seed is None else spec.randomized(layout_seed)
         if layout_seed is not None:
             for o in self.spec.objects:
                 z = o.position[2] + (0.003 if o.kind == "mug" else 0.0)
@@ -407,7 +408,10 @@ class SimWorld:
                     self.ghost, _FLANGE_LINK, list(pos_world), list(orn_xyzw),
                     maxNumIterations=100, residualThreshold=1e-6, physicsClientId=g,
                 )  # fmt: skip
-            q = [min(max(v, lo), u) for v, lo, u in zip(sol[:7], self._lower, self._upper)]
+            q = [
+                min(max(v, lo), u)
+                for v, lo, u in zip(sol[:7], self._lower[:7], self._upper[:7], strict=True)
+            ]
             for j, v in zip(_ARM, q, strict=True):
                 pb.resetJointState(self.ghost, j, v, physicsClientId=g)
             s = pb.getLinkState(

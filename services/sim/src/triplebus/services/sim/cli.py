@@ -1,4 +1,4 @@
-"""`triplebus sim exec|reground` and `triplebus bench sim` (also `python -m triplebus.services.sim`).
+"""`triplebus sim exec|reground` and `triplebus bench sim` (or `python -m triplebus.services.sim`).
 
 Progress goes to stderr (rich); `--json` prints exactly one JSON object on stdout.
 """
@@ -98,6 +98,13 @@ def _progress(total: int, label: str) -> Any:
         transient=True,
         console=_stderr_console(),
     )
+
+
+def _advance(progress: Any, bar: Any) -> Any:
+    def advance(run: object) -> None:
+        progress.advance(bar)
+
+    return advance
 
 
 def _stderr_console() -> Any:
@@ -286,8 +293,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             try:
                 with _progress(len(tasks), f"{workers} worker(s)") as progress:
                     bar = progress.add_task("tasks", total=len(tasks))
-                    report = reground(path, pool=pool,
-                                      on_done=lambda run: progress.advance(bar))  # fmt: skip
+                    report = reground(path, pool=pool, on_done=_advance(progress, bar))
             finally:
                 pool.close()
             walls = [r.outcome.wall_time_s for r in report.runs]

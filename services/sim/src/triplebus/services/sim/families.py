@@ -35,7 +35,7 @@ _DIRECTION = re.compile(r"\b(left|right|front|behind|back|backward|forward)\b")
 _MUG = re.compile(r"\b(mug|mugs|cup|cups)\b")
 _IN_TURN = re.compile(r"\b(in turn|in order|stack|pile)\b")
 _STACK = re.compile(
-    r"\b(stack|stacks|pile|stake|on top|onto)\b|\bon (the )?[\w'‘’ -]*?\b(block|cube|square)s?\b"
+    r"\b(stack|stacks|pile|stake|on top|onto)\b|\bon (the )?[\w' -]*?\b(block|cube|square)s?\b"
 )
 _PICK = re.compile(r"\b(pick|grab|grip|lift|take)\b")
 _GRIPPER = re.compile(r"\bgripper\b")
@@ -58,7 +58,7 @@ def _clause_kind(c: str) -> str:
 
 def classify_family(instruction: str) -> str:
     """The LDIP task family of an instruction (one of `FAMILIES`)."""
-    s = instruction.lower().replace("’", "'")
+    s = instruction.lower().replace("\u2019", "'").replace("\u2018", "'")
     if "middle" in s:
         return "place_middle"
     if _PERSPECTIVE.search(s):

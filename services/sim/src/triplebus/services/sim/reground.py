@@ -153,16 +153,22 @@ class RegroundReport:
             "executed": self.n_executed,
             "execute_rate": self.n_executed / self.n if self.n else 0.0,
             "failures": [
-                {"index": r.task.index, "kind": r.outcome.error_kind,
-                 "message": r.outcome.error_message, "line": r.outcome.error_line}
-                for r in self.runs if not r.outcome.ok
-            ],  # fmt: skip
+                {
+                    "index": r.task.index,
+                    "kind": r.outcome.error_kind,
+                    "message": r.outcome.error_message,
+                    "line": r.outcome.error_line,
+                }
+                for r in self.runs
+                if not r.outcome.ok
+            ],
             "fidelity": self.fidelity(),
             "fidelity_per_family": self.per_family(),
             "chained": [
                 {"index": r.task.index, "reset_l1": r.fidelity_l1, "chained_l1": r.chained_l1}
-                for r in self.runs if r.task.index in self.chained
-            ],  # fmt: skip
+                for r in self.runs
+                if r.task.index in self.chained
+            ],
             "wall_time_s": self.wall_time_s,
             "task_wall_mean_s": statistics.fmean(walls) if walls else 0.0,
             "task_wall_max_s": max(walls) if walls else 0.0,

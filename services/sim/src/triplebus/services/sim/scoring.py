@@ -17,8 +17,8 @@ from triplebus.schemas import Goal, WorldState
 from triplebus.services.sim._scene import SceneSpec
 
 __all__ = [
-    "SUCCESS_THRESHOLD",
     "STATE_PENALTY",
+    "SUCCESS_THRESHOLD",
     "Norm",
     "Summary",
     "TaskScore",
@@ -63,7 +63,7 @@ def parse_goal(goal_pos: str | Mapping[str, Any], scene: SceneSpec | None = None
         for k, v in raw.items()
         if k.endswith("_goal")
     }
-    return Goal(gripper_pos=gripper, gripper_state=state, objects=objects)  # type: ignore[arg-type]
+    return Goal(gripper_pos=gripper, gripper_state=state, objects=objects)
 
 
 def goal_from_state(state: WorldState, blocks: Iterable[str] | None = None) -> Goal:
