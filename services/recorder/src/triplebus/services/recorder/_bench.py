@@ -189,7 +189,7 @@ def _read_json(p: subprocess.Popen[str], timeout: float) -> dict[str, Any]:
     t.start()
     t.join(timeout)
     if not box or not box[0]:
-        raise RuntimeError(f"worker {p.args} said nothing within {timeout} s (rc={p.poll()})")
+        raise RuntimeError(f"worker {p.args!r} said nothing within {timeout} s (rc={p.poll()})")
     return dict(json.loads(box[0]))
 
 

@@ -270,7 +270,7 @@ class McapLog:
         """Close the open chunk and flush the file; False if nothing was new."""
         if self._finished or not self._dirty:
             return False
-        self._writer.flush()
+        self._writer.flush()  # type: ignore[no-untyped-call]
         self._dirty = False
         return True
 
@@ -304,7 +304,7 @@ class McapLog:
             media_type="application/json",
             data=json.dumps(report, indent=1).encode(),
         )
-        self._writer.finish()
+        self._writer.finish()  # type: ignore[no-untyped-call]
         self._finished = True
         self._stream.flush()
         if self._owns_stream:

@@ -285,6 +285,7 @@ def recover(src: str | Path, dst: str | Path, *, compression: str = "zstd") -> R
             cid = cmap.get(r.channel_id)
             if cid is None:
                 sc = reader.schemas.get(ch.schema_id)
+                data: dict[str, Any] | bytes
                 if sc is None:
                     name, data, enc = UNKNOWN_SCHEMA_NAME, UNKNOWN_SCHEMA, "jsonschema"
                 else:
