@@ -148,3 +148,15 @@ def test_draining_instance_refuses_new_requests_and_failover_moves_on() -> None:
         for _ in range(4)
     }
     assert workers == {"w2"}
+
+
+def test_on_peer_reports_nodes_already_alive_then_changes() -> None:
+    net = FakeNetwork()
+    early = net.node("sim", "w1")
+    early.announce()
+    watcher = net.node("recorder", "r1")
+    events: list[tuple[str, str, bool]] = []
+    watcher.on_peer(lambda r, i, a: events.append((r, i, a)))
+    assert events == [("sim", "w1", True)]
+    early.close()
+    assert events[-1] == ("sim", "w1", False)

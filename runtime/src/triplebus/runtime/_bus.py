@@ -131,8 +131,13 @@ class PeerTable:
         return changed
 
     def add_callback(self, cb: PeerCallback) -> None:
+        """Register `cb` and call it at once for every instance already alive, so a late
+        subscriber sees the same joins as an early one."""
         with self._lock:
             self._callbacks.append(cb)
+            current = [(r, i) for r, insts in self._alive.items() for i in insts]
+        for role, inst in current:
+            cb(role, inst, True)
 
     def peers(self, role: str) -> list[str]:
         with self._lock:

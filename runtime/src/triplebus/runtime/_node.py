@@ -409,7 +409,8 @@ class Node:
         return self._peers.wait(role, n, timeout)
 
     def on_peer(self, callback: PeerCallback) -> None:
-        """Call `callback(role, instance, alive)` on every join and leave."""
+        """Call `callback(role, instance, alive)` for every node alive now, then on every join
+        and leave."""
         self._peers.add_callback(callback)
 
     # --- request / reply -----------------------------------------------------------------
