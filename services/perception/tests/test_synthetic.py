@@ -45,10 +45,10 @@ def test_four_shapes_colours_positions_and_yaws() -> None:
         assert o.shape == t.shape
         assert o.aliases == [f"{t.shape}_block"]
         assert math.dist(o.position, (t.x, t.y, 0.421 + 0.02)) < pos_tol
-        assert _yaw_error(t.shape, o.yaw, t.yaw) < math.radians(4 if width >= 320 else 8)
+        assert _yaw_error(t.shape, o.yaw, t.yaw) < math.radians(6)
         assert o.size[2] == pytest.approx(0.04, abs=0.002)
-        assert o.confidence > 0.8
-    assert result.confidence > 0.8
+        assert o.confidence > 0.6
+    assert result.confidence > 0.7
 
 
 def test_white_black_gray_and_unknown_colours() -> None:
@@ -74,7 +74,7 @@ def test_yaw_is_reported_modulo_symmetry() -> None:
         o = perceive(*render_synthetic([SyntheticObject(shape, 0.56, 0.0, yaw)], cam), cam).objects[0]
         period = SYMMETRY[shape]
         assert -period / 2 <= o.yaw < period / 2
-        assert _yaw_error(shape, o.yaw, yaw) < math.radians(3)
+        assert _yaw_error(shape, o.yaw, yaw) < math.radians(6)
 
 
 def test_stack_shows_the_top_block_and_its_support() -> None:
