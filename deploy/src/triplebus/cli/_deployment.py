@@ -1,7 +1,7 @@
 """Start and stop a set of triplebus processes (what `demo`, `up` and `bench ldip` share).
 
-Every process is `python -m <module> --config FILE --set ...`: the same entry point as its
-`triplebus-<name>` console script, so a deployment can move any of them to another machine.
+Every process is `python -c <call main> <package> --config FILE --set ...`: the same entry
+point as its `triplebus-<name>` console script, so a deployment can move any of them to another machine.
 Peers meet at `hub`: the controlling process listens there itself; everyone else connects.
 """
 
@@ -41,7 +41,12 @@ MODULES: dict[str, str] = {
     "summarizer": "triplebus.agents.summarizer",
     "supervisor": "triplebus.agents.supervisor",
 }
-"""Role -> module run as `python -m`, in start order (the recorder first sees everything)."""
+"""Role -> package whose `main(argv)` runs the role (its console script), in start order (the
+recorder first sees everything)."""
+
+# `python -m <package>` is not the service for every package (the sim's `__main__` is its
+# CLI), so a process calls the package's `main`, exactly what its console script calls.
+_LAUNCH = "import importlib, sys; sys.exit(importlib.import_module(sys.argv[1]).main(sys.argv[2:]))"
 
 
 class ProcSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -123,7 +128,7 @@ class Deployment:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         for spec in self.cfg.processes:
             for i in range(spec.count):
-                args = [sys.executable, "-m", MODULES[spec.role]]
+                args = [sys.executable, "-c", _LAUNCH, MODULES[spec.role]]
                 if spec.config:
                     args += ["--config", spec.config]
                 for s in [*self._role_sets(spec.role, i), *spec.set, *self.extra_sets.get(spec.role, [])]:

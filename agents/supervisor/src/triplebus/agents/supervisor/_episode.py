@@ -61,13 +61,25 @@ class Method(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tr
     feedback: bool = True
     summarize: bool = True
     solver_prompt: str = ""  # "" = the solver's configured prompt version
+    # One line for reports: which published system the configuration stands for.
+    description: str = ""
 
 
 METHODS: dict[str, Method] = {
-    "triple-s": Method(),
+    "triple-s": Method(description="Triple-S: simplify, retrieve, solve with feedback, summarize"),
     "no-simplifier": Method(simplify=False),
     "no-summarizer": Method(summarize=False),
     "no-feedback": Method(feedback=False),
+    # Baselines of the paper as pipeline configurations. The solver prompt is selected by
+    # version (`prompts/solver.<version>.md`); a benchmark deployment sets it per method.
+    "cfr": Method(simplify=False, retrieve=False, feedback=False, summarize=False,
+                  solver_prompt="cfr",
+                  description="CFR-style: one solver call with chain-of-thought, one attempt"),
+    "fltrnn": Method(retrieve=False, feedback=False, summarize=False, solver_prompt="fltrnn",
+                     description="FLTRNN-style: decomposition, then a rule-guided solver prompt"),
+    "voyager": Method(simplify=False, solver_prompt="voyager",
+                      description="VOYAGER-style: skill library, iterative prompting with "
+                      "execution feedback, new skills summarized"),
 }
 
 
