@@ -33,7 +33,8 @@ class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         embedder: ``minilm`` (all-MiniLM-L6-v2, the real one) or ``hash`` (a deterministic
             bag-of-words stand-in with no model, for offline smoke tests only).
         query_cache: query embeddings kept in memory (0: none).
-        threads: torch threads for the embedder (0: torch's default).
+        threads: torch threads for the embedder (0: torch's default; 1 is robust on a shared
+            host, see `MiniLMEmbedder`).
         concurrency: handler threads (retrieval holds one lock, so 1 is usually right).
     """
 
@@ -47,7 +48,7 @@ class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     seed: bool = True
     embedder: Literal["minilm", "hash"] = "minilm"
     query_cache: int = 1024
-    threads: int = 0
+    threads: int = 1
     concurrency: int = 1
 
     def __post_init__(self) -> None:
