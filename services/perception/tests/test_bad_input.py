@@ -7,7 +7,6 @@ import math
 import msgspec
 import numpy as np
 import pytest
-
 from triplebus.runtime import FakeNetwork, RemoteError, TriplebusError
 from triplebus.schemas import CameraFrame, PerceiveRequest, RpcError, SceneObservation
 from triplebus.services.perception import (
@@ -46,12 +45,20 @@ def test_frame_error_is_a_triplebus_error_saying_what_to_do() -> None:
         ({"depth": b"\x00" * 7}, "depth"),
         ({"camera": msgspec.structs.replace(CAM, width=0)}, "camera.width"),
         ({"camera": msgspec.structs.replace(CAM, fx=float("nan"))}, "camera.fx"),
-        ({"camera": msgspec.structs.replace(CAM, world_from_camera=[1.0] * 16)}, "camera.world_from_camera"),
-        ({"camera": msgspec.structs.replace(CAM, world_from_camera=[1.0] * 3)}, "camera.world_from_camera"),
+        (
+            {"camera": msgspec.structs.replace(CAM, world_from_camera=[1.0] * 16)},
+            "camera.world_from_camera",
+        ),
+        (
+            {"camera": msgspec.structs.replace(CAM, world_from_camera=[1.0] * 3)},
+            "camera.world_from_camera",
+        ),
         ({"camera": msgspec.structs.replace(CAM, width=100_000)}, "camera.width"),
     ],
 )
-def test_structurally_broken_frames_raise_frame_error(changes: dict[str, object], field: str) -> None:
+def test_structurally_broken_frames_raise_frame_error(
+    changes: dict[str, object], field: str
+) -> None:
     with pytest.raises(FrameError) as info:
         frame_arrays(_frame(**changes))
     assert info.value.field == field

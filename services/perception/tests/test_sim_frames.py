@@ -9,7 +9,6 @@ from typing import Any
 import cv2
 import msgspec
 import pytest
-
 from triplebus.runtime import FakeNetwork
 from triplebus.schemas import PerceiveRequest, SceneObservation
 from triplebus.services.perception import (
@@ -26,7 +25,9 @@ SHAPES = {"red_block": "square", "green_block": "triangle", "blue_block": "circl
           "yellow_block": "hexagon"}  # fmt: skip
 
 
-def _check_against_truth(world: Any, objects: list[Any], pos_tol: float, yaw_tol_deg: float) -> None:
+def _check_against_truth(
+    world: Any, objects: list[Any], pos_tol: float, yaw_tol_deg: float
+) -> None:
     names = {o.name for o in objects}
     for spec in world.spec.objects:
         if spec.name not in names:
@@ -90,7 +91,9 @@ def test_partial_scene_blocks_are_look_alikes(partial_world: Any) -> None:
     _check_against_truth(world, named.objects, 0.005, 6.0)
 
 
-def test_handler_over_the_fake_bus_and_foxglove_image(observable_world: Any, tmp_path: Path) -> None:
+def test_handler_over_the_fake_bus_and_foxglove_image(
+    observable_world: Any, tmp_path: Path
+) -> None:
     world = observable_world
     world.reset()
     rgb, depth, cam = world.render_rgbd(320, 240)
@@ -98,8 +101,12 @@ def test_handler_over_the_fake_bus_and_foxglove_image(observable_world: Any, tmp
     server = net.node("perception", instance="p1")
     server.serve(PerceptionHandler(server))
     client = net.node("cli")
-    frame = camera_frame(client.header(), rgb, depth, cam, frame_id="table_cam", stamp_ns=1_500_000_000)
-    reply = client.request("perception", PerceiveRequest(header=client.header(), frame=frame), timeout=10)
+    frame = camera_frame(
+        client.header(), rgb, depth, cam, frame_id="table_cam", stamp_ns=1_500_000_000
+    )
+    reply = client.request(
+        "perception", PerceiveRequest(header=client.header(), frame=frame), timeout=10
+    )
     assert isinstance(reply, SceneObservation) and reply.source == "perception"
     assert reply.frame_id == "table_cam" and len(reply.objects) == 6
     img = raw_image_json(frame)

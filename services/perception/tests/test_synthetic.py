@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-
 from triplebus.services.perception import (
     SYMMETRY,
     SyntheticObject,
@@ -71,7 +70,9 @@ def test_yaw_is_reported_modulo_symmetry() -> None:
     cam = overhead_camera(320, 240)
     for shape, yaw in [("square", math.radians(80)), ("triangle", math.radians(100)),
                        ("hexagon", math.radians(-50))]:  # fmt: skip
-        o = perceive(*render_synthetic([SyntheticObject(shape, 0.56, 0.0, yaw)], cam), cam).objects[0]
+        o = perceive(*render_synthetic([SyntheticObject(shape, 0.56, 0.0, yaw)], cam), cam).objects[
+            0
+        ]
         period = SYMMETRY[shape]
         assert -period / 2 <= o.yaw < period / 2
         assert _yaw_error(shape, o.yaw, yaw) < math.radians(6)
@@ -101,7 +102,10 @@ def test_hidden_stack_is_noted() -> None:
 
 def test_partial_scene_names_look_alike_blocks_by_position() -> None:
     cam = overhead_camera(320, 240)
-    objs = [SyntheticObject("square", x, y, 0.1, GRAY) for x, y in [(0.7, 0.1), (0.4, 0.0), (0.55, -0.2)]]
+    objs = [
+        SyntheticObject("square", x, y, 0.1, GRAY)
+        for x, y in [(0.7, 0.1), (0.4, 0.0), (0.55, -0.2)]
+    ]
     result = perceive(*render_synthetic(objs, cam), cam, scene="partial")
     assert [o.name for o in result.objects] == ["block_1", "block_2", "block_3"]
     assert [round(o.position[0], 1) for o in result.objects] == [0.4, 0.6, 0.7]
@@ -113,11 +117,17 @@ def test_hints_name_detections_after_known_objects() -> None:
     from triplebus.schemas import ObjectObservation
 
     cam = overhead_camera(320, 240)
-    objs = [SyntheticObject("square", 0.45, 0.1, 0.0, GRAY), SyntheticObject("square", 0.65, -0.1, 0.0, GRAY)]
+    objs = [
+        SyntheticObject("square", 0.45, 0.1, 0.0, GRAY),
+        SyntheticObject("square", 0.65, -0.1, 0.0, GRAY),
+    ]
     hints = [ObjectObservation(name="block3", position=(0.452, 0.098, 0.44)),
              ObjectObservation(name="block1", position=(0.64, -0.1, 0.44))]  # fmt: skip
     result = perceive(*render_synthetic(objs, cam), cam, scene="partial", hints=hints)
-    assert {o.name: round(o.position[0], 2) for o in result.objects} == {"block3": 0.45, "block1": 0.65}
+    assert {o.name: round(o.position[0], 2) for o in result.objects} == {
+        "block3": 0.45,
+        "block1": 0.65,
+    }
 
 
 def test_empty_table_is_a_low_confidence_result() -> None:
@@ -133,7 +143,9 @@ def test_to_observation_is_a_perception_scene_observation() -> None:
 
     cam = overhead_camera(160, 120)
     bus = FakeNetwork().node("perception", instance="p1")
-    result = perceive(*render_synthetic([SyntheticObject("circle", 0.56, 0.0)], cam), cam, frame_id="f7")
+    result = perceive(
+        *render_synthetic([SyntheticObject("circle", 0.56, 0.0)], cam), cam, frame_id="f7"
+    )
     obs = result.to_observation(bus.header())
     assert obs.source == "perception" and obs.frame_id == "f7"
     assert [o.name for o in obs.objects] == ["red_block"]

@@ -21,7 +21,6 @@ from typing import Any
 
 import cv2
 import numpy as np
-
 from triplebus.services.perception._classify import SYMMETRY, wrap_angle
 from triplebus.services.perception._draw import annotate, project_points
 from triplebus.services.perception._geometry import backproject
@@ -75,7 +74,9 @@ def scene_variant(base: Any, seed: int) -> Any:
     return replace(base, name=f"bench{seed}", objects=tuple(objects))
 
 
-def _occluded(world: Any, spec_obj: Any, pos: Any, depth: Any, cam: Any, p: PerceptionParams) -> bool:
+def _occluded(
+    world: Any, spec_obj: Any, pos: Any, depth: Any, cam: Any, p: PerceptionParams
+) -> bool:
     """Something above the object's footprint, or the footprint outside the image."""
     top = spec_obj.size[2] if spec_obj.kind == "block" else 0.103
     radius = 0.03 if spec_obj.kind == "block" else 0.085
@@ -88,10 +89,7 @@ def _occluded(world: Any, spec_obj: Any, pos: Any, depth: Any, cam: Any, p: Perc
     if np.any((uv[:, 0] < 1) | (uv[:, 1] < 1) | (uv[:, 0] > w - 2) | (uv[:, 1] > h - 2)):
         return True
     maps = backproject(depth, cam, p.pixel_offset)
-    for u, v in np.round(uv).astype(int):
-        if maps.z[v, u] - p.table_z > top + 0.015:
-            return True
-    return False
+    return any(maps.z[v, u] - p.table_z > top + 0.015 for u, v in np.round(uv).astype(int))
 
 
 def _shape_of(visual: str) -> str:
@@ -118,6 +116,8 @@ def run_bench(scenes: int = 100, width: int = 640, height: int = 480, out: Path 
     mug_yaw_err: list[float] = []
     per_scene_s: list[float] = []
     confusions: list[str] = []
+    false_pos: list[str] = []
+    n_conf = n_conf_tp = 0
     saved: list[Any] = []
     for k in range(scenes):
         seed = seed0 + k
@@ -129,7 +129,8 @@ def run_bench(scenes: int = 100, width: int = 640, height: int = 480, out: Path 
             for o in world.spec.objects:
                 pos, yaw = world.object_world_pose(o.name)
                 truth.append(BenchObject(
-                    o.name, o.kind, o.color, _shape_of(o.visual), tuple(float(v) for v in pos),
+                    o.name, o.kind, o.color, _shape_of(o.visual),
+                    (float(pos[0]), float(pos[1]), float(pos[2])),
                     float(yaw), _occluded(world, o, pos, depth, cam, p),
                 ))  # fmt: skip
         finally:
@@ -170,8 +171,23 @@ def run_bench(scenes: int = 100, width: int = 640, height: int = 480, out: Path 
             elif period > 0 and d.shape == t.shape:
                 yaw_err.append(abs(wrap_angle(d.yaw - t.yaw, period)))
         n_gt_clear += sum(not t.occluded for t in truth)
+        n_conf += sum(d.confidence >= 0.6 for d in dets)
+        n_conf_tp += sum(dets[i].confidence >= 0.6 for i in used_d)
+        for i, d in enumerate(dets):
+            if i not in used_d:
+                near = min((math.dist(d.position[:2], t.position[:2]) for t in truth), default=0.0)
+                occl = any(t.occluded for t in truth)
+                false_pos.append(
+                    f"scene {seed}: {d.name} ({d.shape}, conf {d.confidence:.2f}) "
+                    f"{1000 * near:.0f} mm from the nearest object"
+                    + (" (scene has occlusion)" if occl else "")
+                )
         if out is not None and len(saved) < 4:
             saved.append(annotate(rgb, result, cam))
+
+    def p95(v: list[float], scale: float) -> float | None:
+        return scale * float(np.percentile(v, 95)) if v else None
+
     figures: dict[str, Any] = {
         "scenes": scenes,
         "resolution": [width, height],
@@ -179,18 +195,20 @@ def run_bench(scenes: int = 100, width: int = 640, height: int = 480, out: Path 
         "unoccluded_objects": n_gt_clear,
         "detections": n_det,
         "precision": n_tp / n_det if n_det else 0.0,
+        "precision_confident": n_conf_tp / n_conf if n_conf else 0.0,
         "recall": n_tp / n_gt if n_gt else 0.0,
         "recall_unoccluded": n_tp_clear / n_gt_clear if n_gt_clear else 0.0,
         "color_accuracy": colour_ok / n_clear_matched if n_clear_matched else 0.0,
         "shape_accuracy": shape_ok / n_clear_matched if n_clear_matched else 0.0,
         "position_error_mm_mean": 1000 * float(np.mean(pos_err)) if pos_err else None,
         "position_error_mm_p95": 1000 * float(np.percentile(pos_err, 95)) if pos_err else None,
-        "position_error_mm_p95_all": 1000 * float(np.percentile(pos_err_all, 95)) if pos_err_all else None,
+        "position_error_mm_p95_all": p95(pos_err_all, 1000.0),
         "yaw_error_deg_mean": math.degrees(float(np.mean(yaw_err))) if yaw_err else None,
         "yaw_error_deg_p95": math.degrees(float(np.percentile(yaw_err, 95))) if yaw_err else None,
-        "mug_yaw_error_deg_p95": math.degrees(float(np.percentile(mug_yaw_err, 95))) if mug_yaw_err else None,
+        "mug_yaw_error_deg_p95": p95(mug_yaw_err, math.degrees(1.0)),
         "perceive_ms_mean": 1000 * float(np.mean(per_scene_s)),
         "confusions": confusions[:20],
+        "false_positives": false_pos[:20],
     }  # fmt: skip
     if out is not None and saved:
         out.mkdir(parents=True, exist_ok=True)
@@ -207,10 +225,12 @@ def format_table(fig: dict[str, Any]) -> str:
     def f(v: Any, spec: str) -> str:
         return "n/a" if v is None else format(v, spec)
 
+    counts = f"{fig['scenes']} / {fig['objects']} / {fig['unoccluded_objects']}"
     rows = [
-        ("scenes / objects / unoccluded", f"{fig['scenes']} / {fig['objects']} / {fig['unoccluded_objects']}", ""),
+        ("scenes / objects / unoccluded", counts, ""),
         ("resolution", "x".join(map(str, fig["resolution"])), ""),
         ("detection precision", f(fig["precision"], ".2%"), ""),
+        ("detection precision (confidence >= 0.6)", f(fig["precision_confident"], ".2%"), ""),
         ("detection recall (all)", f(fig["recall"], ".2%"), ""),
         ("detection recall (unoccluded)", f(fig["recall_unoccluded"], ".2%"), ""),
         ("colour accuracy (unoccluded)", f(fig["color_accuracy"], ".2%"), ">= 99%"),
@@ -226,7 +246,8 @@ def format_table(fig: dict[str, Any]) -> str:
     w = max(len(r[0]) for r in rows)
     lines = [f"{'metric':<{w}}  {'value':>14}  target", "-" * (w + 24)]
     lines += [f"{a:<{w}}  {b:>14}  {c}" for a, b, c in rows]
-    lines += [f"  {c}" for c in fig["confusions"]]
+    lines += [f"  confusion: {c}" for c in fig["confusions"]]
+    lines += [f"  false positive: {c}" for c in fig["false_positives"]]
     if "annotated_png" in fig:
         lines.append(f"annotated frames: {fig['annotated_png']}")
     return "\n".join(lines)

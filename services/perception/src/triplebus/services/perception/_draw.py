@@ -7,7 +7,6 @@ import math
 import cv2
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.schemas import CameraInfo
 from triplebus.services.perception._geometry import Offset, world_from_camera
 from triplebus.services.perception._perceive import Perception, PerceptionParams
@@ -29,7 +28,9 @@ def project_points(
     return np.column_stack([u, v])
 
 
-def annotate(rgb: npt.NDArray[np.uint8], result: Perception, camera: CameraInfo) -> npt.NDArray[np.uint8]:
+def annotate(
+    rgb: npt.NDArray[np.uint8], result: Perception, camera: CameraInfo
+) -> npt.NDArray[np.uint8]:
     """A BGR copy of the frame with each detection's outline, name and yaw drawn on it.
 
     Green outlines are confident detections, orange ones below 0.6 confidence; the arrow
@@ -47,9 +48,9 @@ def annotate(rgb: npt.NDArray[np.uint8], result: Perception, camera: CameraInfo)
         centre = project_points(np.array([[x, y, top]]), camera)[0]
         tip_w = np.array([[x + 0.03 * math.cos(o.yaw), y + 0.03 * math.sin(o.yaw), top]])
         tip = project_points(tip_w, camera)[0]
-        c = (int(round(centre[0])), int(round(centre[1])))
+        c = (round(centre[0]), round(centre[1]))
         if o.shape not in ("circle", "unknown"):
-            cv2.arrowedLine(img, c, (int(round(tip[0])), int(round(tip[1]))), colour, 1,
+            cv2.arrowedLine(img, c, (round(tip[0]), round(tip[1])), colour, 1,
                             cv2.LINE_AA, tipLength=0.3)  # fmt: skip
         cv2.circle(img, c, 2, colour, -1)
         label = f"{o.name} {o.confidence:.2f}"
@@ -57,4 +58,4 @@ def annotate(rgb: npt.NDArray[np.uint8], result: Perception, camera: CameraInfo)
                     (0, 0, 0), 2, cv2.LINE_AA)  # fmt: skip
         cv2.putText(img, label, (c[0] + 4, c[1] - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
                     (255, 255, 255), 1, cv2.LINE_AA)  # fmt: skip
-    return img
+    return img.astype(np.uint8, copy=False)

@@ -1,8 +1,8 @@
 """Typed errors of the perception service (all under `triplebus.runtime.TriplebusError`).
 
-    PerceptionError
-    └── FrameError        a camera frame that cannot be interpreted (wrong size, missing depth,
-                          impossible intrinsics): names the field, what was expected, what arrived
+PerceptionError
+└── FrameError        a camera frame that cannot be interpreted (wrong size, missing depth,
+                      impossible intrinsics): names the field, what was expected, what arrived
 """
 
 from __future__ import annotations

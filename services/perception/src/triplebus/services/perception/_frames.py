@@ -13,14 +13,13 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.schemas import CameraFrame, CameraInfo, Header
 from triplebus.services.perception._errors import FrameError
 
 __all__ = [
     "MAX_SIDE",
-    "RgbImage",
     "DepthImage",
+    "RgbImage",
     "camera_frame",
     "frame_arrays",
     "raw_image_json",
@@ -83,7 +82,9 @@ def frame_arrays(frame: CameraFrame) -> tuple[RgbImage, DepthImage]:
     if not frame.depth:
         raise FrameError("depth", f"{w}x{h} float32 metres", "no depth (an RGB-only frame)")
     if len(frame.depth) != w * h * 4:
-        raise FrameError("depth", f"{w}x{h}x4 = {w * h * 4} bytes of float32", f"{len(frame.depth)} bytes")
+        raise FrameError(
+            "depth", f"{w}x{h}x4 = {w * h * 4} bytes of float32", f"{len(frame.depth)} bytes"
+        )
     rgb = np.frombuffer(frame.rgb, dtype=np.uint8).reshape(h, w, 3)
     depth = np.frombuffer(frame.depth, dtype="<f4").reshape(h, w)
     return rgb, depth.astype(np.float32, copy=False)

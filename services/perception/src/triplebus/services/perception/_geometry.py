@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.schemas import CameraInfo
 
 __all__ = ["WorldMaps", "backproject", "pixels_to_plane", "world_from_camera"]
@@ -71,4 +70,5 @@ def pixels_to_plane(uv: F64, z: float, camera: CameraInfo, offset: Offset = (0.0
     # caller's plausibility checks drop the shape.
     dz = np.where(np.abs(ray_w[:, 2]) < 1e-9, -1e-9, ray_w[:, 2])
     s = (z - origin[2]) / dz
-    return origin[None, :2] + s[:, None] * ray_w[:, :2]
+    out: F64 = origin[None, :2] + s[:, None] * ray_w[:, :2]
+    return out

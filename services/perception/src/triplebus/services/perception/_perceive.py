@@ -21,7 +21,6 @@ import cv2
 import msgspec
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.schemas import CameraInfo, Header, ObjectObservation, SceneObservation
 from triplebus.services.perception._classify import (
     SYMMETRY,
@@ -193,7 +192,9 @@ def _support(faces: list[tuple[Mask, float]], k: int) -> float:
     table (0). Faces are a few pixels apart at most where one block sits on another."""
     face, level = faces[k]
     grown = cv2.dilate(face.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
-    below = [lv for j, (f, lv) in enumerate(faces) if j != k and lv < level - 0.01 and (grown & f).any()]
+    below = [
+        lv for j, (f, lv) in enumerate(faces) if j != k and lv < level - 0.01 and (grown & f).any()
+    ]
     return max(below, default=0.0)
 
 
@@ -278,7 +279,9 @@ def _block(
     centre = world.mean(axis=0)
     t = camera.world_from_camera
     rng = math.dist((t[3], t[7], t[11]), (centre[0], centre[1], p.table_z + level))
-    fit = fit_shape(world, edge_offset=0.5 / _UPSAMPLE * rng / camera.fx, pixel_size=rng / camera.fx)
+    fit = fit_shape(
+        world, edge_offset=0.5 / _UPSAMPLE * rng / camera.fx, pixel_size=rng / camera.fx
+    )
     if fit is None:
         return None
     notes: list[str] = []

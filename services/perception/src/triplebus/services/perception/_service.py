@@ -8,7 +8,6 @@ import sys
 from collections.abc import Sequence
 
 import msgspec
-
 from triplebus.runtime import Bus, Node, NodeConfig, TriplebusError, load_config
 from triplebus.schemas import PerceiveRequest, SceneObservation
 from triplebus.services.perception._frames import frame_arrays

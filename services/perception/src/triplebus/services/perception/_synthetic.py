@@ -13,7 +13,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.schemas import CameraInfo
 from triplebus.services.perception._geometry import Offset, world_from_camera
 from triplebus.services.perception._perceive import PerceptionParams
@@ -89,7 +88,9 @@ def render_synthetic(
     t = world_from_camera(camera)
     w, h = camera.width, camera.height
     u, v = np.meshgrid(np.arange(w) + off[0], np.arange(h) + off[1])
-    ray_c = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], -1)
+    ray_c = np.stack(
+        [(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, np.ones_like(u)], -1
+    )
     d = ray_c @ t[:3, :3].T  # world direction; its optical-axis component is 1
     o = t[:3, 3]
     best = np.full((h, w), np.inf)

@@ -20,7 +20,6 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _perceive(args: argparse.Namespace) -> int:
     import cv2
-
     from triplebus.services.perception._draw import annotate
     from triplebus.services.perception._perceive import perceive
     from triplebus.services.sim._scene import load_scene
