@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import pytest
-
 from triplebus.services.library import HashEmbedder, Library, MiniLMEmbedder, default_embedder
 
 

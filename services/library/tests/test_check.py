@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from triplebus.schemas import ApiDef, Demonstration
 from triplebus.services.library import (
     ApiRejected,

@@ -6,7 +6,6 @@ from typing import Any
 
 import msgspec
 import pytest
-
 from triplebus.runtime import FakeNetwork, RemoteError
 from triplebus.schemas import (
     ApiDef,
@@ -17,8 +16,8 @@ from triplebus.schemas import (
     LibraryVersionRequest,
     RetrieveRequest,
     RetrieveResult,
-    SimplifyRequest,
     SceneObservation,
+    SimplifyRequest,
     topics,
 )
 from triplebus.services.library import BadRequest, Library, LibraryHandler
@@ -112,9 +111,7 @@ def test_over_a_fake_bus(hash_lib: Library) -> None:
         timeout=5.0,
     )  # fmt: skip
     assert isinstance(rep, RetrieveResult) and rep.demos[0].id == "seed-gripper-close"
-    upd = client.request(
-        "library", LibraryAppend(header=client.header(), api=API), timeout=5.0
-    )
+    upd = client.request("library", LibraryAppend(header=client.header(), api=API), timeout=5.0)
     assert isinstance(upd, LibraryUpdate) and updates == [upd]
     bad = LibraryAppend(header=client.header(), api=msgspec.structs.replace(API, name="grab"))
     with pytest.raises(RemoteError, match="ApiRejected"):

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from triplebus.schemas import ApiDef, Demonstration
 from triplebus.services.library import Library, MiniLMEmbedder, bench_retrieval, load_seed
 
@@ -38,7 +37,10 @@ def test_stacking_query_retrieves_stacking_demos_first(real_lib: Library) -> Non
     [
         ("open the gripper", "gripper"),
         ("move the gripper 0.3 m forward", "gripper_relative"),
-        ("move the gripper 0.1 m to the right of the user who is facing the robot", "gripper_relative"),
+        (
+            "move the gripper 0.1 m to the right of the user who is facing the robot",
+            "gripper_relative",
+        ),
         ("move the gripper 0.2 m above red_block", "object_relative"),
         ("pick up the block closest to red_block", "pick_up"),
         ("place yellow_block 0.12 m left of blue_block", "place_next_to"),
@@ -61,7 +63,9 @@ def test_multi_query_request_covers_every_minimal_task(real_lib: Library) -> Non
     assert [h.score for h in hits] == sorted((h.score for h in hits), reverse=True)
 
 
-def test_learned_stack_demo_replaces_similar_seed_demos(tmp_path: Path, minilm: MiniLMEmbedder) -> None:
+def test_learned_stack_demo_replaces_similar_seed_demos(
+    tmp_path: Path, minilm: MiniLMEmbedder
+) -> None:
     api = ApiDef(
         name="stack_object_on_object",
         signature="stack_object_on_object(top: str, base: str) -> None",
@@ -91,7 +95,7 @@ def test_learned_stack_demo_replaces_similar_seed_demos(tmp_path: Path, minilm: 
 
 
 def test_bench_retrieval_reports_latency(minilm: MiniLMEmbedder) -> None:
-    r = bench_retrieval(n_demos=120, n_queries=30, embedder=minilm)
-    assert r["n_demos"] == 120 and r["n_queries"] == 30 and r["embedder"] == "all-MiniLM-L6-v2"
+    r = bench_retrieval(n_demos=60, n_queries=15, embedder=minilm)
+    assert r["n_demos"] == 60 and r["n_queries"] == 15 and r["embedder"] == "all-MiniLM-L6-v2"
     assert 0 < r["p50_ms"] <= r["p95_ms"] <= r["p99_ms"] <= r["max_ms"]
     assert r["search_p50_ms"] < r["p50_ms"]

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from triplebus.schemas import ApiDef, Demonstration
 from triplebus.services.library import HashEmbedder, Library, StoreError, load_seed
 
@@ -84,7 +83,7 @@ def test_every_change_is_a_version_with_its_log(hash_lib: Library) -> None:
     assert c1.added == ["api:stack_object_on_object"] and c1.deleted == []
     assert c2.deleted == ["demo:seed-gripper-open"]
     # Deleted items keep their full content in the change log.
-    (op, kind, key, payload), = hash_lib.store.changes(c2.version)
+    ((op, kind, key, payload),) = hash_lib.store.changes(c2.version)
     assert (op, kind, key) == ("delete", "demo", "seed-gripper-open")
     assert json.loads(payload)["code"] == "pri.gripper_ctrl('open')"
     assert "api:stack_object_on_object" in c3.deleted

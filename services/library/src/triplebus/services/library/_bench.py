@@ -8,7 +8,6 @@ import time
 from typing import Any
 
 import numpy as np
-
 from triplebus.schemas import Demonstration
 from triplebus.services.library._embed import Embedder, default_embedder
 from triplebus.services.library._library import Library

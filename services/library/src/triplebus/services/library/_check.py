@@ -227,9 +227,9 @@ def check_api_source(
     return report
 
 
-def check_demo_code(code: str, api_names: Collection[str], learned_names: Collection[str]) -> (
-    CallReport
-):
+def check_demo_code(
+    code: str, api_names: Collection[str], learned_names: Collection[str]
+) -> CallReport:
     """Check that demonstration `code` calls only the given APIs (and harmless Python).
 
     Args:

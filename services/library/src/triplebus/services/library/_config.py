@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Literal
 
 import msgspec
-
 from triplebus.runtime import NodeConfig
 
 __all__ = ["LibraryConfig"]
@@ -53,7 +52,9 @@ class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
 
     def __post_init__(self) -> None:
         if not -1.0 <= self.threshold <= 1.0:
-            raise ValueError(f"threshold must be a cosine similarity in [-1, 1], got {self.threshold}")
+            raise ValueError(
+                f"threshold must be a cosine similarity in [-1, 1], got {self.threshold}"
+            )
         if not 1 <= self.k <= 100:
             raise ValueError(f"k must be in 1..100, got {self.k}")
         if self.query_cache < 0 or self.threads < 0 or self.concurrency < 1:

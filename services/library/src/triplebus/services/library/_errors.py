@@ -1,14 +1,14 @@
 """Errors of the library service.
 
-    TriplebusError (triplebus.runtime.errors)
-    └── LibraryError               anything the library refuses or cannot do
-        ├── BadRequest             a request is malformed (empty query, k < 0, nothing to append)
-        ├── UnknownDemo            a demonstration id that is not in the library
-        ├── DuplicateDemo          a demonstration id that is already taken
-        ├── ApiRejected            an API failed the static check (fields: name, problems)
-        ├── DemoRejected           a demonstration's code failed the static check
-        ├── StoreError             the SQLite file is unreadable, of another schema, or locked
-        └── EmbedderUnavailable    sentence-transformers or the bundled model is missing
+TriplebusError (triplebus.runtime.errors)
+└── LibraryError               anything the library refuses or cannot do
+    ├── BadRequest             a request is malformed (empty query, k < 0, nothing to append)
+    ├── UnknownDemo            a demonstration id that is not in the library
+    ├── DuplicateDemo          a demonstration id that is already taken
+    ├── ApiRejected            an API failed the static check (fields: name, problems)
+    ├── DemoRejected           a demonstration's code failed the static check
+    ├── StoreError             the SQLite file is unreadable, of another schema, or locked
+    └── EmbedderUnavailable    sentence-transformers or the bundled model is missing
 """
 
 from __future__ import annotations

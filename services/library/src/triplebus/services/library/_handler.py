@@ -34,9 +34,9 @@ def _local_headers(sender: str) -> HeaderMaker:
         seq = next(counter)
         return Header(
             msg_id=f"{sender}/{seq}",
-            episode_id=episode_id if episode_id is not None else (
-                parent.header.episode_id if parent is not None else ""
-            ),
+            episode_id=episode_id
+            if episode_id is not None
+            else (parent.header.episode_id if parent is not None else ""),
             parent_id=parent.header.msg_id if parent is not None else "",
             sender=sender,
             sent_ns=time.time_ns(),

@@ -28,7 +28,6 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.runtime import codecheck
 from triplebus.schemas import ApiDef, Demonstration
 from triplebus.services.library._check import check_api_source, check_demo_code
@@ -462,7 +461,8 @@ class Library:
                 return Change(self._version, [], [], "no-op: already in the library")
             vecs = self.embedder.encode([d.task for d in vetted])
             change = self.store.commit(
-                reason, add_demos=[(d, v, self.embedder.name) for d, v in zip(vetted, vecs, strict=True)]
+                reason,
+                add_demos=[(d, v, self.embedder.name) for d, v in zip(vetted, vecs, strict=True)],
             )
             self._demos.extend(vetted)
             self._matrix = np.vstack([self._matrix, vecs])

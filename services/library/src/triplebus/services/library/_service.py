@@ -81,7 +81,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     )
     parser.add_argument("--data-dir", help="shorthand for --set data_dir=DIR")
     args = parser.parse_args(argv)
-    overrides = list(args.overrides)
+    # NodeConfig requires `role`; this process is always the library, so a config that sets
+    # only `node.ns` (or a `[node]` table without `role`) still validates.
+    overrides = ['node.role="library"', *args.overrides]
     if args.data_dir:
         overrides.append(f"data_dir={args.data_dir}")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")

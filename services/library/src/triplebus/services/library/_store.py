@@ -21,7 +21,6 @@ from pathlib import Path
 import msgspec
 import numpy as np
 import numpy.typing as npt
-
 from triplebus.schemas import ApiDef, Demonstration
 from triplebus.services.library._errors import StoreError
 
@@ -185,7 +184,9 @@ class LibraryStore:
 
     def history(self, limit: int | None = None) -> list[Change]:
         """Versions, newest first."""
-        sql = "SELECT version, added, deleted, reason, created_ns FROM versions ORDER BY version DESC"
+        sql = (
+            "SELECT version, added, deleted, reason, created_ns FROM versions ORDER BY version DESC"
+        )
         with self._lock:
             rows = self._db.execute(sql + (f" LIMIT {int(limit)}" if limit else "")).fetchall()
         return [Change(v, json.loads(a), json.loads(d), r, ns) for v, a, d, r, ns in rows]
@@ -237,7 +238,9 @@ class LibraryStore:
         """
         now = time.time_ns()
         with self._tx() as db:
-            version = int(db.execute("SELECT COALESCE(MAX(version), 0) FROM versions").fetchone()[0]) + 1
+            version = (
+                int(db.execute("SELECT COALESCE(MAX(version), 0) FROM versions").fetchone()[0]) + 1
+            )
             added: list[str] = []
             deleted: list[str] = []
             log: list[tuple[str, str, str, str]] = []

@@ -131,10 +131,12 @@ def _read_only(cmd: str, args: argparse.Namespace, store: LibraryStore, out: Any
         for op, kind, key, payload in store.changes(int(item[8:])):
             out.write(f"{op} {kind} {key}\n{json.dumps(json.loads(payload), indent=2)}\n")
         return 0
-    demos = {sd.demo.id: sd.demo for sd in store.demos("", 0)}
-    demo = demos.get(item)
+    by_id = {sd.demo.id: sd.demo for sd in store.demos("", 0)}
+    demo = by_id.get(item)
     if demo is None:
-        raise UnknownDemo(item, len(demos))
-    out.write(f"id:      {demo.id}\nsource:  {demo.source}\ntask:    {demo.task}\n"
-              f"apis:    {', '.join(demo.apis)}\nthought: {demo.thought}\n\n{demo.code}\n")  # fmt: skip
+        raise UnknownDemo(item, len(by_id))
+    out.write(
+        f"id:      {demo.id}\nsource:  {demo.source}\ntask:    {demo.task}\n"
+        f"apis:    {', '.join(demo.apis)}\nthought: {demo.thought}\n\n{demo.code}\n"
+    )
     return 0
