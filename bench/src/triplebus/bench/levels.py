@@ -33,7 +33,11 @@ _CANONICAL = {"red", "green", "blue", "yellow", "white", "black", "square", "tri
 
 # A colour or look named after a thing: "<word>(-| )colo(u)red", "colo(u)r of (a|the) <x>",
 # "shares the colour", "same colour as", "<word>-like colour".
-_COLOURED = re.compile(r"['‘’\"]?([a-z]+)['‘’\"]?[ -]colou?red\b")
+# A list of things sharing one "colored" ("the sky, strawberry and grass colored cubes")
+# counts once per listed thing.
+_COLOURED = re.compile(r"((?:['‘’\"]?[a-z]+['‘’\"]?,\s*)*(?:['‘’\"]?[a-z]+['‘’\"]?,?\s+and\s+))?"
+                       r"['‘’\"]?([a-z]+)['‘’\"]?[ -]colou?red\b")
+_LISTED = re.compile(r"[a-z]+(?=['‘’\"]?,|['‘’\"]?,?\s+and\b)")
 _COLOUR_OF = re.compile(r"\bcolou?r (?:of|like) (?:an? |the )?\w+|\b(?:shares?|same) (?:the )?colou?r"
                         r"|\bcolou?red (?:like|as) |\bthe ['‘’\"]?[a-z]+['‘’\"]? colou?r\b(?! of)")
 _CUES: tuple[re.Pattern[str], ...] = (
@@ -56,7 +60,10 @@ _CUES: tuple[re.Pattern[str], ...] = (
 def implicit_terms(instruction: str) -> int:
     """Number of implicit terms in an instruction (see the module docstring)."""
     s = instruction.lower().replace("’", "'")
-    n = sum(1 for m in _COLOURED.finditer(s) if m.group(1) not in _CANONICAL)
+    n = 0
+    for m in _COLOURED.finditer(s):
+        listed = _LISTED.findall(m.group(1) or "")
+        n += sum(1 for w in [*listed, m.group(2)] if w not in _CANONICAL)
     n += len(_COLOUR_OF.findall(s))
     for cue in _CUES:
         n += len(cue.findall(s))

@@ -167,13 +167,17 @@ def write_report(out: str | Path, figures: dict[str, Any], rows: Sequence[Row]) 
             lines += _table("By epoch", m["by_epoch"], "epoch")
     libs = figures.get("library") or []
     if libs:
-        lines += ["## Library after each pass", "", "| method | run | epoch | version | demos | "
-                  "APIs | learned APIs |", "|---|---:|---:|---:|---:|---:|---|"]
+        lines += ["## Library after each pass", "",
+                  "Epoch -1 is the library as the deployment started (seed demonstrations and "
+                  "APIs). 'learned here' = APIs added since then.", "",
+                  "| method | run | epoch | version | demos | APIs | learned here | non-built-in APIs |",
+                  "|---|---:|---:|---:|---:|---:|---|---|"]
         for lib in libs:
-            learned = ", ".join(a for a in lib.get("apis", []) if a) or "—"
+            new = ", ".join(lib.get("new", [])) or "—"
+            learned = ", ".join(lib.get("learned", [])) or "—"
             lines.append(f"| {lib.get('method')} | {lib.get('run')} | {lib.get('epoch')} | "
                          f"{lib.get('version', '?')} | {lib.get('n_demos', '?')} | "
-                         f"{lib.get('n_apis', '?')} | {learned} |")
+                         f"{lib.get('n_apis', '?')} | {new} | {learned} |")
         lines.append("")
     lines += ["## Complexity levels", "",
               "level = 1 + min(implicit terms, 3) + length bucket of the reference code's API "

@@ -228,15 +228,24 @@ def _library_version(node: Any) -> dict[str, Any]:
         return {"error": str(exc)}
     if not isinstance(rep, LibraryVersion):
         return {"error": f"library answered {type(rep).__name__}"}
+    from triplebus.runtime.llm import BUILTIN_APIS
+
+    builtin = {a.name for a in BUILTIN_APIS}
     return {"version": rep.version, "n_demos": rep.n_demos, "n_apis": rep.n_apis,
-            "apis": list(rep.apis)}
+            "apis": list(rep.apis), "learned": [a for a in rep.apis if a not in builtin]}
+
+
+def _order_indices(opts: BenchOptions) -> list[int]:
+    """Task indices in run order: file order, or shuffled by `seed`; then `limit`."""
+    n = len(json.loads(Path(opts.file).read_text(encoding="utf-8")))
+    idx = list(range(n))
+    if opts.seed is not None:
+        random.Random(opts.seed).shuffle(idx)
+    return idx[: opts.limit] if opts.limit else idx
 
 
 def _order(suite: Suite, opts: BenchOptions) -> list[BenchTask]:
-    tasks = list(suite.tasks)
-    if opts.seed is not None:
-        random.Random(opts.seed).shuffle(tasks)
-    return tasks[: opts.limit] if opts.limit else tasks
+    return [suite.tasks[i] for i in _order_indices(opts)]
 
 
 def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
@@ -268,7 +277,9 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
     t_start = time.monotonic()
 
     with console.status("re-grounding goals in our simulator (cached per file hash)…"):
-        suite = load_suite(opts.file, cache_dir=out, workers=max(1, min(opts.workers, 4)))
+        order = _order_indices(opts)
+        suite = load_suite(opts.file, cache_dir=out, workers=max(1, min(opts.workers, 4)),
+                           only=order)
     if suite.layout_seeds:
         console.print(f"[yellow]warning:[/] the file asks for layout seed(s) {suite.layout_seeds}; "
                       "episodes run the published layout (TaskSubmission has no layout field)")
@@ -300,6 +311,12 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
                     try:
                         bar.stage(f"{method} run {run}: starting processes")
                         dep.wait_ready(node)
+                        start = _library_version(node)
+                        seeded = set(start.get("apis", []))
+                        if not any(x.get("method") == method and x.get("run") == run
+                                   and x.get("epoch") == -1 for x in libraries):
+                            _log_library(out, libraries, {"method": method, "run": run,
+                                                          "epoch": -1, **start, "new": []})
                         for epoch in range(opts.epochs + 1):
                             pending = [t for e, t in todo if e == epoch]
                             label = f"{method} r{run} e{epoch}"
@@ -330,9 +347,9 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
                                     list(ex.map(one, pending))
                             lib = {"method": method, "run": run, "epoch": epoch,
                                    **_library_version(node)}
-                            libraries.append(lib)
-                            with (out / "library.jsonl").open("a", encoding="utf-8") as f:
-                                f.write(json.dumps(lib) + "\n")
+                            # APIs learned in this deployment (a resumed one counts from its restart).
+                            lib["new"] = [a for a in lib.get("apis", []) if a not in seeded]
+                            _log_library(out, libraries, lib)
                     finally:
                         dep.stop()
                 walls[f"{method}/run{run}"] = time.monotonic() - t_dep
@@ -361,6 +378,12 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
     (out / "results.json").write_text(json.dumps(figures, indent=1), encoding="utf-8")
     write_report(out, figures, selected)
     return figures
+
+
+def _log_library(out: Path, libraries: list[dict[str, Any]], lib: dict[str, Any]) -> None:
+    libraries.append(lib)
+    with (out / "library.jsonl").open("a", encoding="utf-8") as f:
+        f.write(json.dumps(lib) + "\n")
 
 
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:

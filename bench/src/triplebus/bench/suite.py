@@ -2,7 +2,8 @@
 published goals, and goals re-grounded by our simulator (cached by file hash).
 
 The file is read in place. Re-grounding executes every reference code from a reset scene in
-sandboxes of the sim service (`triplebus.services.sim.reground`); the result is cached as
+sandboxes of the sim service (what `triplebus.services.sim.reground` does, task by task so a
+`--limit` run grounds only its tasks); the result is cached as
 ``<cache_dir>/regrounded-<sha256[:16]>.json`` so a resumed or repeated run does not redo it.
 
 Tasks 63 and 66 of LDIP1_v1 depend on where the previous task left the arm. The pipeline
@@ -14,7 +15,11 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Callable
+import statistics
+import threading
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -81,15 +86,17 @@ def _goal_dict(g: Goal | None) -> dict[str, Any] | None:
 
 
 def load_suite(path: str | Path, *, cache_dir: str | Path, workers: int = 2,
-               scene: str | None = None,
+               scene: str | None = None, only: Sequence[int] | None = None,
                on_progress: Callable[[int, int], None] | None = None) -> Suite:
-    """Load a task file and its re-grounded goals (computing and caching them if needed).
+    """Load a task file and its re-grounded goals (computing and caching what is missing).
 
     Args:
         path: the LDIP-format file (read in place).
         cache_dir: where `regrounded-<hash>.json` lives.
         workers: sandbox processes for re-grounding.
         scene: force a scene (default: detected from the file).
+        only: re-ground only these task indices now (the rest keeps `goal=None` until a
+            later call needs them); default every task.
         on_progress: `(done, total)` while re-grounding.
     """
     from triplebus.services.sim._scene import load_scene
@@ -102,26 +109,38 @@ def load_suite(path: str | Path, *, cache_dir: str | Path, workers: int = 2,
     digest = file_digest(path)
     cache = Path(cache_dir) / f"regrounded-{digest[:16]}.json"
     ldip = load_ldip(path, spec)
-    cached = _read_cache(cache, digest, scene, len(ldip))
-    if cached is None:
-        cached = _reground(path, scene, workers, len(ldip), on_progress)
+    data = _read_cache(cache, digest, scene, len(ldip)) or {
+        "version": _CACHE_VERSION, "digest": digest, "scene": scene, "initial": None,
+        "goals": [None] * len(ldip), "reground_wall_s": 0.0,
+    }
+    want = range(len(ldip)) if only is None else sorted(set(only))
+    missing = [i for i in want if data["goals"][i] is None]
+    if missing or data["initial"] is None:
+        t0 = time.perf_counter()
+        _reground(ldip, missing, scene, workers, data, on_progress)
+        data["reground_wall_s"] += time.perf_counter() - t0
+        data["fidelity"] = _fidelity(data["goals"])
         cache.parent.mkdir(parents=True, exist_ok=True)
-        cache.write_text(json.dumps(cached, indent=1), encoding="utf-8")
-    goals = cached["goals"]
+        tmp = cache.with_suffix(".tmp")
+        tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
+        tmp.replace(cache)  # atomic: a crash never leaves half a cache
     tasks = []
     for t in ldip:
         c = complexity(t.instruction, t.code)
-        g = goals[t.index]
+        g = data["goals"][t.index] or {}
+        fam = raw[t.index].get("family")
         tasks.append(BenchTask(
-            index=t.index, instruction=t.instruction, code=t.code, family=t.family,
+            index=t.index, instruction=t.instruction, code=t.code,
+            # A generated suite knows each task's family; a published file is classified.
+            family=fam if isinstance(fam, str) and fam else t.family,
             level=c.level, implicit=c.implicit, api_calls=c.api_calls, published=t.goal,
-            goal=msgspec.convert(g["goal"], Goal) if g["goal"] else None,
+            goal=msgspec.convert(g["goal"], Goal) if g.get("goal") else None,
             reground_error=g.get("error", ""),
         ))
-    initial = msgspec.convert(cached["initial"], WorldState) if cached.get("initial") else None
+    initial = msgspec.convert(data["initial"], WorldState) if data.get("initial") else None
     seeds = sorted({int(t["layout_seed"]) for t in raw if t.get("layout_seed") is not None})
     return Suite(path=str(path), digest=digest, scene=scene, tasks=tasks, initial=initial,
-                 fidelity=cached.get("fidelity", {}), layout_seeds=seeds)
+                 fidelity=data.get("fidelity", {}), layout_seeds=seeds)
 
 
 def _read_cache(cache: Path, digest: str, scene: str, n: int) -> dict[str, Any] | None:
@@ -130,47 +149,58 @@ def _read_cache(cache: Path, digest: str, scene: str, n: int) -> dict[str, Any] 
     try:
         data: dict[str, Any] = json.loads(cache.read_text(encoding="utf-8"))
     except json.JSONDecodeError:
-        return None  # a cut-off cache (crash while writing) is simply recomputed
+        return None
     ok = (data.get("version") == _CACHE_VERSION and data.get("digest") == digest
           and data.get("scene") == scene and len(data.get("goals", [])) == n)
     return data if ok else None
 
 
-def _reground(path: Path, scene: str, workers: int, n: int,
-              on_progress: Callable[[int, int], None] | None) -> dict[str, Any]:
+def _fidelity(goals: list[dict[str, Any] | None]) -> dict[str, Any]:
+    """Our goals vs the published ones (published metric), over the tasks re-grounded."""
+    l1 = [g["published_l1"] for g in goals if g and g.get("published_l1") is not None]
+    return {
+        "n": len(l1),
+        "match_rate": sum(1 for e in l1 if e < 0.05) / len(l1) if l1 else 0.0,
+        "mean_l1": statistics.fmean(l1) if l1 else 0.0,
+        "median_l1": statistics.median(l1) if l1 else 0.0,
+    }
+
+
+def _reground(ldip: Sequence[Any], indices: Sequence[int], scene: str, workers: int,
+              data: dict[str, Any], on_progress: Callable[[int, int], None] | None) -> None:
+    """Execute the reference codes of `indices` from a reset scene each (as
+    `triplebus.services.sim.reground` does) and store the reached goals in `data`."""
     from triplebus.services.sim import SandboxPool
     from triplebus.services.sim._scene import load_scene
-    from triplebus.services.sim.reground import reground
-    from triplebus.services.sim.scoring import goal_from_state
+    from triplebus.services.sim.scoring import goal_from_state, state_error
 
-    blocks = [o.name for o in load_scene(scene).blocks()]
+    blocks = [o.name for o in load_scene(scene).blocks]
+    lock = threading.Lock()
     done = 0
+    with SandboxPool(max(1, min(workers, len(indices) or 1))) as pool:
+        if data["initial"] is None:
+            # The state a task that never ran leaves behind: the reset scene (Err of a failure).
+            start = pool.execute("pri.get_current_pose()\n", scene=scene)
+            data["initial"] = msgspec.to_builtins(start.final_state) if start.final_state else None
 
-    def tick(_: object) -> None:
-        nonlocal done
-        done += 1
-        if on_progress is not None:
-            on_progress(done, n)
+        def run(i: int) -> None:
+            nonlocal done
+            task = ldip[i]
+            out = pool.execute(task.code, scene=scene, timeout_s=60.0)
+            st = out.final_state
+            goal = goal_from_state(st, blocks) if (out.ok and st is not None) else None
+            pub = None
+            if goal is not None and task.goal is not None:
+                pub = state_error(goal_from_state(st, task.goal.objects), task.goal, norm="l1")
+            data["goals"][i] = {
+                "goal": _goal_dict(goal),
+                "error": "" if out.ok else f"{out.error_kind}: {out.error_message}",
+                "published_l1": pub,
+            }
+            with lock:
+                done += 1
+                if on_progress is not None:
+                    on_progress(done, len(indices))
 
-    with SandboxPool(workers) as pool:
-        report = reground(path, scene=scene, pool=pool, on_done=tick)
-        # The state a task that never ran leaves behind: the reset scene (Err of a failure).
-        start = pool.execute("pri.get_current_pose()\n", scene=scene)
-    goals: list[dict[str, Any]] = [{} for _ in range(n)]
-    for r in report.runs:
-        st = r.outcome.final_state
-        goal = goal_from_state(st, blocks) if (r.outcome.ok and st is not None) else None
-        goals[r.task.index] = {
-            "goal": _goal_dict(goal),
-            "error": "" if r.outcome.ok else f"{r.outcome.error_kind}: {r.outcome.error_message}",
-            "published_l1": r.fidelity_l1,
-        }
-    return {
-        "version": _CACHE_VERSION,
-        "digest": file_digest(path),
-        "scene": scene,
-        "initial": msgspec.to_builtins(start.final_state) if start.final_state else None,
-        "fidelity": report.fidelity(),
-        "reground_wall_s": report.wall_time_s,
-        "goals": goals,
-    }
+        with ThreadPoolExecutor(max_workers=len(pool.sandboxes)) as ex:
+            list(ex.map(run, indices))
