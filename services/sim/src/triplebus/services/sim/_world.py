@@ -36,7 +36,10 @@ _FINGERS = (9, 10)
 _ARM_FORCES = [87.0] * 4 + [12.0] * 3
 _ARM_MAX_VEL = 1.6  # rad/s: fast, yet a friction grasp on a 10 g block survives the jerk
 _FINGER_FORCE = 20.0
-_FINGER_OPEN = 0.04
+# Per finger. A 6 cm gap clears a 4 cm block (the hand is yaw-aligned with it) and sweeps
+# less of the neighbourhood than the full 8 cm: measured on LDIP1_v1, 71.0 % of re-grounded
+# goals match the published ones vs 69.2 % at 0.04 (0.025 is worse: 59 %, it drags blocks).
+_FINGER_OPEN = 0.03
 _REST_POSE = [0.0, -0.3, 0.0, -2.3, 0.0, 2.0, 0.0]
 _WAYPOINT_STEP = 0.06  # m between Cartesian waypoints
 _CAP_STEPS_WAYPOINT = 120
