@@ -43,8 +43,9 @@ def service(tmp_path: Path) -> Iterator[tuple[int, subprocess.Popen[str], Path]]
         "node.bus.listen": [f"tcp/127.0.0.1:{port}"],
         "node.bus.connect": [],
     }
-    args = [sys.executable, "-c", "from triplebus.services.library import main; main()",
-            "--data-dir", str(tmp_path / "data")]  # fmt: skip
+    overrides["data_dir"] = str(tmp_path / "data")
+    args = [sys.executable, "-c", "import sys; from triplebus.services.library import main; "
+            "sys.exit(main(sys.argv[1:]))"]  # fmt: skip
     for k, v in overrides.items():
         args += ["--set", f"{k}={json.dumps(v)}"]
     log = (tmp_path / "library.log").open("w")  # a file, not a pipe: it can never fill up

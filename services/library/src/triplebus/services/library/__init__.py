@@ -37,7 +37,7 @@ from triplebus.services.library._errors import (
 from triplebus.services.library._handler import LibraryHandler
 from triplebus.services.library._library import Hit, Library, Merge
 from triplebus.services.library._seed import SEED_FAMILIES, Seed, load_seed
-from triplebus.services.library._service import main, make_embedder, open_library, run
+from triplebus.services.library._service import build_handler, main, make_embedder, open_library
 from triplebus.services.library._store import SCHEMA, Change, LibraryStore, StoredDemo
 
 __all__ = [
@@ -66,6 +66,7 @@ __all__ = [
     "StoredDemo",
     "UnknownDemo",
     "bench_retrieval",
+    "build_handler",
     "check_api_source",
     "check_demo_code",
     "default_embedder",
@@ -73,7 +74,6 @@ __all__ = [
     "main",
     "make_embedder",
     "open_library",
-    "run",
     "synthetic_tasks",
     "used_apis",
 ]

@@ -410,6 +410,7 @@ class Library:
             thought=demo.thought,
             code=demo.code,
             apis=demo.apis or report.apis,
+            # `Demonstration.source` defaults to "seed" on the wire; only the packaged seed is.
             source=demo.source if demo.source != "seed" else "learned",
         )
 

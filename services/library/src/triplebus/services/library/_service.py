@@ -1,19 +1,20 @@
-"""The library process: config → library → node; the behaviour is `LibraryHandler`."""
+"""The library process: `run_service` shell around `LibraryHandler` (STYLE 3)."""
 
 from __future__ import annotations
 
-import argparse
+import atexit
 import logging
 from collections.abc import Sequence
 
-from triplebus.runtime import Node, load_config
+from triplebus.runtime import Node
+from triplebus.runtime.service import run_service
 from triplebus.schemas import LibraryUpdate, topics
 from triplebus.services.library._config import LibraryConfig
 from triplebus.services.library._embed import Embedder, HashEmbedder, default_embedder
 from triplebus.services.library._handler import LibraryHandler
 from triplebus.services.library._library import Library
 
-__all__ = ["main", "make_embedder", "open_library", "run"]
+__all__ = ["build_handler", "main", "make_embedder", "open_library"]
 
 log = logging.getLogger("triplebus.library")
 
@@ -42,49 +43,41 @@ def open_library(cfg: LibraryConfig, embedder: Embedder | None = None) -> Librar
     )
 
 
-def run(cfg: LibraryConfig, embedder: Embedder | None = None) -> None:
-    """Serve the library on the bus until SIGINT/SIGTERM.
+def build_handler(cfg: LibraryConfig, node: Node) -> LibraryHandler:
+    """Open the library and wire its handler to `node`.
 
-    Publishes a `LibraryVersion` on `topics.library_update(ns)` once serving, and a
-    `LibraryUpdate` there after every change.
+    Every change is published as a `LibraryUpdate` on `topics.library_update(ns)`, and the
+    current `LibraryVersion` once at start, so subscribers learn the version without asking.
+    The model loads here, before `serve()` announces the node, so a peer that sees the
+    library's liveliness token can use it at once.
     """
-    with open_library(cfg, embedder) as library, Node(cfg.node) as node:
-        update_topic = topics.library_update(node.ns)
+    library = open_library(cfg)
+    atexit.register(library.close)
+    update_topic = topics.library_update(node.ns)
 
-        def publish(update: LibraryUpdate) -> None:
-            node.publish(update_topic, update)
+    def publish(update: LibraryUpdate) -> None:
+        node.publish(update_topic, update)
 
-        handler = LibraryHandler(
-            library, header=node.header, on_update=publish, default_k=cfg.k, merge=cfg.merge
-        )
-        node.serve(handler.handle, concurrency=cfg.concurrency)
-        node.publish(update_topic, handler.version_message())
-        log.info(
-            "library %s serving %d demos, %d APIs (version %d) from %s",
-            node.instance, len(library.demos()), len(library.apis()), library.version,
-            cfg.db_path,
-        )  # fmt: skip
-        node.run_forever()
-
-
-def main(argv: Sequence[str] | None = None) -> None:
-    """Console script `triplebus-library`: ``--config FILE`` and ``--set a.b=value`` overrides."""
-    parser = argparse.ArgumentParser(prog="triplebus-library", description=__doc__)
-    parser.add_argument("--config", help="LibraryConfig TOML file (default: all defaults)")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="PATH=VALUE",
-        help="override a config field, e.g. --set threshold=0.85 --set node.ns=lab",
+    handler = LibraryHandler(
+        library, header=node.header, on_update=publish, default_k=cfg.k, merge=cfg.merge
     )
-    parser.add_argument("--data-dir", help="shorthand for --set data_dir=DIR")
-    args = parser.parse_args(argv)
-    # NodeConfig requires `role`; this process is always the library, so a config that sets
-    # only `node.ns` (or a `[node]` table without `role`) still validates.
-    overrides = ['node.role="library"', *args.overrides]
-    if args.data_dir:
-        overrides.append(f"data_dir={args.data_dir}")
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    run(load_config(LibraryConfig, args.config, overrides))
+    node.publish(update_topic, handler.version_message())
+    log.info(
+        "library: %d demos, %d APIs, version %d, from %s (embedder %s)",
+        len(library.demos()), len(library.apis()), library.version, cfg.db_path,
+        library.embedder.name,
+    )  # fmt: skip
+    return handler
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console script `triplebus-library --config FILE.toml [--set path=value ...]`."""
+    # HasNode declares a settable `node`; our frozen config's is read-only, which is all
+    # run_service needs.
+    return run_service(
+        "triplebus-library",
+        "library",
+        LibraryConfig,  # type: ignore[type-var]
+        lambda cfg, node: build_handler(cfg, node).handle,
+        argv,
+    )
