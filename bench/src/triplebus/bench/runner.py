@@ -287,6 +287,10 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
     tasks = _order(suite, opts)
     jsonl = out / "results.jsonl"
     rows = read_rows(jsonl)
+    raw = jsonl.read_bytes() if jsonl.is_file() else b""
+    if raw.count(b"\n") != len(rows) or (raw and not raw.endswith(b"\n")):
+        # A crash mid-write left a partial line: keep only whole rows, so appending is safe.
+        jsonl.write_bytes(b"".join(msgspec.json.encode(r) + b"\n" for r in rows))
     done = {r.key() for r in rows}
     lock = threading.Lock()
     libraries: list[dict[str, Any]] = _read_jsonl(out / "library.jsonl")
