@@ -8,7 +8,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from triplebus.bench.cli import register_bench
 from triplebus.bench.runner import read_rows
 
@@ -22,11 +21,29 @@ def _cli(argv: list[str]) -> int:
 
 @pytest.mark.slow
 @pytest.mark.timeout(420)
-def test_small_run_outputs_and_resume(ldip_file: Path, tmp_path: Path,
-                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_small_run_outputs_and_resume(
+    ldip_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "run"
-    assert _cli(["ldip", str(ldip_file), "--limit", "3", "--workers", "1", "--backend", "rules",
-                 "--out", str(out), "--json", "--no-progress"]) == 0
+    assert (
+        _cli(
+            [
+                "ldip",
+                str(ldip_file),
+                "--limit",
+                "3",
+                "--workers",
+                "1",
+                "--backend",
+                "rules",
+                "--out",
+                str(out),
+                "--json",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     figures = json.loads(capsys.readouterr().out)
     assert figures["tasks"] == 3 and figures["episodes"] == 3
     overall = figures["methods"]["triple-s"]["overall"]

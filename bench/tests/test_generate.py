@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from triplebus.bench.cli import register_bench
 from triplebus.bench.generate import FAMILIES, HELD_OUT, TRAIN, generate_suite, vocabulary_words
 from triplebus.bench.suite import detect_scene
@@ -28,8 +27,9 @@ def partial() -> list[dict[str, Any]]:
     return generate_suite(n=30, seed=4, scene="partial", vocab="held-out", workers=2)
 
 
-def test_every_family_and_ldip_format(observable: list[dict[str, Any]],
-                                      partial: list[dict[str, Any]]) -> None:
+def test_every_family_and_ldip_format(
+    observable: list[dict[str, Any]], partial: list[dict[str, Any]]
+) -> None:
     for suite, scene in ((observable, "observable"), (partial, "partial")):
         assert {t["family"] for t in suite} == set(FAMILIES)
         for t in suite:
@@ -37,14 +37,18 @@ def test_every_family_and_ldip_format(observable: list[dict[str, Any]],
             assert t["code"].startswith("```python\n") and t["code"].endswith("```")
             goal = json.loads(t["goal_pos"])  # a JSON string, as in LDIP
             assert goal["gripper_state"] in ("open", "close", "initial")
-            keys = {"red_goal", "green_goal", "blue_goal", "yellow_goal"} if scene == "observable" \
+            keys = (
+                {"red_goal", "green_goal", "blue_goal", "yellow_goal"}
+                if scene == "observable"
                 else {"block1_goal", "block2_goal", "block3_goal", "block4_goal"}
+            )
             assert keys <= set(goal)
         assert detect_scene(suite) == scene
 
 
-def test_every_kind_of_implicit_reference(observable: list[dict[str, Any]],
-                                          partial: list[dict[str, Any]]) -> None:
+def test_every_kind_of_implicit_reference(
+    observable: list[dict[str, Any]], partial: list[dict[str, Any]]
+) -> None:
     kinds = {k for t in observable for k in t["implicit"]}
     assert {"colour", "mug", "shape", "relative", "perspective"} <= kinds
     assert "weight" in {k for t in partial for k in t["implicit"]}
@@ -52,8 +56,9 @@ def test_every_kind_of_implicit_reference(observable: list[dict[str, Any]],
     assert 0.25 * len(observable) <= implicit <= 0.9 * len(observable)
 
 
-def test_goals_are_what_the_sim_reaches(observable: list[dict[str, Any]],
-                                        partial: list[dict[str, Any]]) -> None:
+def test_goals_are_what_the_sim_reaches(
+    observable: list[dict[str, Any]], partial: list[dict[str, Any]]
+) -> None:
     with Sandbox() as box:
         for suite, scene in ((observable, "observable"), (partial, "partial")):
             for t in suite[:4] + [t for t in suite if t["implicit"]][:2]:
@@ -86,8 +91,9 @@ def test_held_out_vocabulary_is_disjoint() -> None:
 
 
 def test_held_out_suite_uses_no_train_synonym() -> None:
-    suite = generate_suite(n=12, seed=9, scene="observable", vocab="held-out", workers=2,
-                           p_implicit=1.0)
+    suite = generate_suite(
+        n=12, seed=9, scene="observable", vocab="held-out", workers=2, p_implicit=1.0
+    )
     train_syn = {w for ws in TRAIN.colour.values() for w in ws}
     text = " ".join(t["instruction"].lower() for t in suite)
     assert not {w for w in train_syn if re.search(rf"\b{w}\b", text)}
@@ -101,8 +107,20 @@ def test_same_seed_same_suite_and_cli(tmp_path: Path) -> None:
     parser = argparse.ArgumentParser()
     register_bench(parser.add_subparsers())
     out = tmp_path / "gen.json"
-    args = parser.parse_args(["generate", "--scene", "observable", "--n", "10", "--seed", "5",
-                              "--out", str(out), "--json"])
+    args = parser.parse_args(
+        [
+            "generate",
+            "--scene",
+            "observable",
+            "--n",
+            "10",
+            "--seed",
+            "5",
+            "--out",
+            str(out),
+            "--json",
+        ]
+    )
     assert args.func(args) == 0
     first = json.loads(out.read_text(encoding="utf-8"))
     again = generate_suite(n=10, seed=5, scene="observable", vocab="train", workers=1)

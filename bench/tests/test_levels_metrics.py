@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import pytest
-
 from triplebus.bench.levels import LEVELS, api_call_count, complexity, implicit_terms
 from triplebus.bench.metrics import Row, by_group, summarize, summary_table
 
@@ -36,15 +35,23 @@ def test_implicit_terms(text: str, n: int) -> None:
 
 
 def test_api_calls_and_level_grow_with_length_and_implication() -> None:
-    stack = ("pri.grab('red_block')\np, q = pri.get_obj_pose('blue_block')\n"
-             "pri.move(p, q)\npri.gripper_ctrl('open')\npri.reset_robot()\n")
+    stack = (
+        "pri.grab('red_block')\np, q = pri.get_obj_pose('blue_block')\n"
+        "pri.move(p, q)\npri.gripper_ctrl('open')\npri.reset_robot()\n"
+    )
     assert api_call_count(stack) == 5
     explicit = complexity("Put the red block on the blue block.", stack)
     implicit = complexity("Put the apple colored block on the sky colored block.", stack)
     assert explicit.level == 2 and implicit.level == 4
     chain = stack * 3  # 15 calls: the longest bucket
-    assert complexity("Put the sky, strawberry, and butter colored cubes into the night colored "
-                      "mug in order.", chain).level == 7
+    assert (
+        complexity(
+            "Put the sky, strawberry, and butter colored cubes into the night colored "
+            "mug in order.",
+            chain,
+        ).level
+        == 7
+    )
 
 
 def test_levels_cover_the_published_suite(ldip_file: Path) -> None:
@@ -53,12 +60,32 @@ def test_levels_cover_the_published_suite(ldip_file: Path) -> None:
     assert levels == set(LEVELS)
 
 
-def _row(run: int, *, ok: bool = True, err: float = 0.01, fam: str = "pick_up", level: int = 1,
-         method: str = "m", epoch: int = 0, idx: int = 0) -> Row:
-    return Row(method=method, run=run, epoch=epoch, index=idx, instruction="x", family=fam,
-               level=level, outcome="success" if err < 0.05 else "failure", executed=ok, err=err,
-               success=ok and err < 0.05, err_published=err + 0.01,
-               success_published=ok and err + 0.01 < 0.05)
+def _row(
+    run: int,
+    *,
+    ok: bool = True,
+    err: float = 0.01,
+    fam: str = "pick_up",
+    level: int = 1,
+    method: str = "m",
+    epoch: int = 0,
+    idx: int = 0,
+) -> Row:
+    return Row(
+        method=method,
+        run=run,
+        epoch=epoch,
+        index=idx,
+        instruction="x",
+        family=fam,
+        level=level,
+        outcome="success" if err < 0.05 else "failure",
+        executed=ok,
+        err=err,
+        success=ok and err < 0.05,
+        err_published=err + 0.01,
+        success_published=ok and err + 0.01 < 0.05,
+    )
 
 
 def test_summarize_sr_err_esr() -> None:
@@ -80,8 +107,13 @@ def test_mean_and_std_over_runs() -> None:
 
 
 def test_groups_and_summary_table() -> None:
-    rows = [_row(0, fam="pick_up", level=1), _row(0, fam="combined", level=7, err=0.5, idx=1),
-            _row(0, method="n", idx=0), _row(0, epoch=1, idx=0), _row(0, epoch=1, idx=1, err=0.0)]
+    rows = [
+        _row(0, fam="pick_up", level=1),
+        _row(0, fam="combined", level=7, err=0.5, idx=1),
+        _row(0, method="n", idx=0),
+        _row(0, epoch=1, idx=0),
+        _row(0, epoch=1, idx=1, err=0.0),
+    ]
     fams = by_group([r for r in rows if r.method == "m" and r.epoch == 0], lambda r: r.family)
     assert fams["combined"].sr == 0.0 and fams["pick_up"].sr == 1.0
     table = summary_table(rows)

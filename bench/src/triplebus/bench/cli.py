@@ -18,7 +18,6 @@ __all__ = ["register_bench"]
 
 def _ldip(args: argparse.Namespace) -> int:
     from rich.console import Console
-
     from triplebus.bench.runner import BenchOptions, run_bench
 
     console = Console(stderr=True)
@@ -37,11 +36,20 @@ def _ldip(args: argparse.Namespace) -> int:
         methods = [m.strip() for m in (args.compare or args.method).split(",") if m.strip()]
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
         opts = BenchOptions(
-            file=str(Path(args.file).resolve()), out=args.out or f"runs/bench-ldip-{stamp}",
-            runs=args.runs, workers=args.workers, backends=args.backend or [],
-            perception=args.perception, limit=args.limit, seed=args.seed, methods=methods,
-            epochs=args.epochs, library_mode=args.library_mode, timeout=args.timeout,
-            metric=args.metric, embedder=args.embedder,
+            file=str(Path(args.file).resolve()),
+            out=args.out or f"runs/bench-ldip-{stamp}",
+            runs=args.runs,
+            workers=args.workers,
+            backends=args.backend or [],
+            perception=args.perception,
+            limit=args.limit,
+            seed=args.seed,
+            methods=methods,
+            epochs=args.epochs,
+            library_mode=args.library_mode,
+            timeout=args.timeout,
+            metric=args.metric,
+            embedder=args.embedder,
         )
     figures = run_bench(opts, console=console, progress=not args.no_progress)
     if args.json:
@@ -53,8 +61,21 @@ def _ldip(args: argparse.Namespace) -> int:
 
 def _headline(figures: dict[str, Any]) -> dict[str, Any]:
     """The figures without the per-task detail (one JSON object on stdout)."""
-    keep = ("file", "digest", "scene", "tasks", "episodes", "methods", "reground_fidelity",
-            "wall_time_s", "reground_wall_s", "deployment_wall_s", "library", "mcap", "headline")
+    keep = (
+        "file",
+        "digest",
+        "scene",
+        "tasks",
+        "episodes",
+        "methods",
+        "reground_fidelity",
+        "wall_time_s",
+        "reground_wall_s",
+        "deployment_wall_s",
+        "library",
+        "mcap",
+        "headline",
+    )
     out = {k: figures[k] for k in keep if k in figures}
     out["out"] = figures.get("options", {}).get("out", "")
     return out
@@ -69,84 +90,154 @@ def _print_table(figures: dict[str, Any], console: Any) -> None:
     for name, m in figures.get("methods", {}).items():
         o, p = m["overall"], m["overall_published"]
         sd = f" ± {o['sr_std']:.1%}" if o["runs"] > 1 else ""
-        table.add_row(name, str(o["tasks"]), f"{o['sr']:.1%}{sd}", f"{o['err']:.4f}",
-                      f"{o['esr']:.1%}", f"{p['sr']:.1%}" if p["tasks"] else "—")
+        table.add_row(
+            name,
+            str(o["tasks"]),
+            f"{o['sr']:.1%}{sd}",
+            f"{o['err']:.4f}",
+            f"{o['esr']:.1%}",
+            f"{p['sr']:.1%}" if p["tasks"] else "—",
+        )
     console.print(table)
     out = figures.get("options", {}).get("out", "")
-    console.print(f"wall time {figures.get('wall_time_s', 0):.1f} s; report: {out}/report.md; "
-                  f"results: {out}/results.json")
+    console.print(
+        f"wall time {figures.get('wall_time_s', 0):.1f} s; report: {out}/report.md; "
+        f"results: {out}/results.json"
+    )
 
 
 def _generate(args: argparse.Namespace) -> int:
     from triplebus.bench.generate import generate_suite
 
-    tasks = generate_suite(n=args.n, seed=args.seed, scene=args.scene, vocab=args.vocab,
-                           layout_seed=args.layout_seed, workers=args.workers)
+    tasks = generate_suite(
+        n=args.n,
+        seed=args.seed,
+        scene=args.scene,
+        vocab=args.vocab,
+        layout_seed=args.layout_seed,
+        workers=args.workers,
+    )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(tasks, indent=1), encoding="utf-8")
     fams: dict[str, int] = {}
     for t in tasks:
         fams[t["family"]] = fams.get(t["family"], 0) + 1
-    summary = {"out": str(out), "tasks": len(tasks), "scene": args.scene, "vocab": args.vocab,
-               "seed": args.seed, "layout_seed": args.layout_seed, "families": fams}
+    summary = {
+        "out": str(out),
+        "tasks": len(tasks),
+        "scene": args.scene,
+        "vocab": args.vocab,
+        "seed": args.seed,
+        "layout_seed": args.layout_seed,
+        "families": fams,
+    }
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"wrote {len(tasks)} tasks ({args.scene}, {args.vocab} vocabulary) to {out}: "
-              + ", ".join(f"{k} {v}" for k, v in sorted(fams.items())), file=sys.stderr)
+        print(
+            f"wrote {len(tasks)} tasks ({args.scene}, {args.vocab} vocabulary) to {out}: "
+            + ", ".join(f"{k} {v}" for k, v in sorted(fams.items())),
+            file=sys.stderr,
+        )
     return 0
 
 
 def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add `ldip` and `generate` to `triplebus bench`."""
     p = sub.add_parser(
-        "ldip", help="an LDIP-format task file through the full pipeline (SR / Err / ESR)",
+        "ldip",
+        help="an LDIP-format task file through the full pipeline (SR / Err / ESR)",
         description="Run every task of an LDIP-format file through the full pipeline on the bus "
         "(supervisor, simplifier, library, solver, summarizer, N sim workers, recorder), score "
         "each final state against goals re-grounded by our simulator and the file's own goals, "
-        "and report SR, Err and ESR overall, per family and per complexity level.")
+        "and report SR, Err and ESR overall, per family and per complexity level.",
+    )
     p.add_argument("file", nargs="?", help="LDIP-format JSON (read in place)")
     p.add_argument("--runs", type=int, default=1, help="repeat the suite N times (mean ± std)")
-    p.add_argument("--workers", type=int, default=2,
-                   help="sim workers = supervisor concurrency = tasks submitted at once")
-    p.add_argument("--backend", action="append", metavar="[ROLE=]SPEC",
-                   help="rules | replay:FILE.mcap | openai:MODEL@URL, for all LLM roles or ROLE=SPEC")
-    p.add_argument("--perception", action="store_true", help="perceived scene instead of ground truth")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="sim workers = supervisor concurrency = tasks submitted at once",
+    )
+    p.add_argument(
+        "--backend",
+        action="append",
+        metavar="[ROLE=]SPEC",
+        help="rules | replay:FILE.mcap | openai:MODEL@URL, for all LLM roles or ROLE=SPEC",
+    )
+    p.add_argument(
+        "--perception", action="store_true", help="perceived scene instead of ground truth"
+    )
     p.add_argument("--limit", type=int, default=None, help="only the first N tasks (after --seed)")
     p.add_argument("--seed", type=int, default=None, help="shuffle the task order with this seed")
     p.add_argument("--method", default="triple-s", help="pipeline configuration (see --compare)")
-    p.add_argument("--compare", default="", metavar="M1,M2,...",
-                   help="several methods (triple-s, no-simplifier, no-summarizer, no-feedback, "
-                   "cfr, fltrnn, voyager), each in its own deployment")
-    p.add_argument("--epochs", type=int, default=0,
-                   help="K more passes over the suite with the library learned so far")
-    p.add_argument("--library-mode", choices=["none", "append", "append-delete"],
-                   default="append-delete", help="how the library changes (default append-delete)")
+    p.add_argument(
+        "--compare",
+        default="",
+        metavar="M1,M2,...",
+        help="several methods (triple-s, no-simplifier, no-summarizer, no-feedback, "
+        "cfr, fltrnn, voyager), each in its own deployment",
+    )
+    p.add_argument(
+        "--epochs",
+        type=int,
+        default=0,
+        help="K more passes over the suite with the library learned so far",
+    )
+    p.add_argument(
+        "--library-mode",
+        choices=["none", "append", "append-delete"],
+        default="append-delete",
+        help="how the library changes (default append-delete)",
+    )
     p.add_argument("--timeout", type=float, default=180.0, help="seconds per episode")
-    p.add_argument("--metric", choices=["l1", "l2"], default="l1",
-                   help="error norm (l1 = the published evaluation)")
-    p.add_argument("--embedder", choices=["minilm", "hash"], default="minilm",
-                   help="library embedder (hash: offline smoke tests only)")
+    p.add_argument(
+        "--metric",
+        choices=["l1", "l2"],
+        default="l1",
+        help="error norm (l1 = the published evaluation)",
+    )
+    p.add_argument(
+        "--embedder",
+        choices=["minilm", "hash"],
+        default="minilm",
+        help="library embedder (hash: offline smoke tests only)",
+    )
     p.add_argument("--out", default="", help="run directory (default runs/bench-ldip-<time>)")
-    p.add_argument("--resume", default="", metavar="DIR",
-                   help="continue a run directory: finished tasks are not run again")
+    p.add_argument(
+        "--resume",
+        default="",
+        metavar="DIR",
+        help="continue a run directory: finished tasks are not run again",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
     p.set_defaults(func=_ldip)
 
     p = sub.add_parser(
-        "generate", help="write an LDIP-format task suite with goals grounded in our simulator",
+        "generate",
+        help="write an LDIP-format task suite with goals grounded in our simulator",
         description="Generate tasks in every LDIP family with implicit references of every "
         "kind, reference code built from each task's meaning, and goals reached by executing "
-        "that code in the simulator.")
+        "that code in the simulator.",
+    )
     p.add_argument("--scene", choices=["observable", "partial"], default="observable")
     p.add_argument("--n", type=int, default=60, help="number of tasks")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--layout-seed", type=int, default=None,
-                   help="randomized object layout (default: the published layout)")
-    p.add_argument("--vocab", choices=["train", "held-out"], default="train",
-                   help="synonyms and sentence templates (the two are disjoint)")
+    p.add_argument(
+        "--layout-seed",
+        type=int,
+        default=None,
+        help="randomized object layout (default: the published layout)",
+    )
+    p.add_argument(
+        "--vocab",
+        choices=["train", "held-out"],
+        default="train",
+        help="synonyms and sentence templates (the two are disjoint)",
+    )
     p.add_argument("--workers", type=int, default=2, help="sandboxes grounding the goals")
     p.add_argument("--out", required=True, help="output FILE.json")
     p.add_argument("--json", action="store_true", help="print a JSON summary")

@@ -25,13 +25,25 @@ from typing import Any, Literal
 __all__ = ["FAMILIES", "HELD_OUT", "TRAIN", "Vocab", "build_task", "generate_suite"]
 
 FAMILIES: tuple[str, ...] = (
-    "open_close_reset", "gripper_move", "move_to_object", "pick_up", "place_next_to",
-    "place_middle", "put_in_mug", "stack_on_block", "stack_on_mug", "combined",
+    "open_close_reset",
+    "gripper_move",
+    "move_to_object",
+    "pick_up",
+    "place_next_to",
+    "place_middle",
+    "put_in_mug",
+    "stack_on_block",
+    "stack_on_mug",
+    "combined",
 )
 """The task families of LDIP.md (names as `triplebus.services.sim.families`)."""
 
-_OBS_BLOCKS = {"red_block": ("red", "square"), "green_block": ("green", "triangle"),
-               "blue_block": ("blue", "circle"), "yellow_block": ("yellow", "hexagon")}
+_OBS_BLOCKS = {
+    "red_block": ("red", "square"),
+    "green_block": ("green", "triangle"),
+    "blue_block": ("blue", "circle"),
+    "yellow_block": ("yellow", "hexagon"),
+}
 _MUGS = ("white_mug", "black_mug")
 _PARTIAL_MOVABLE = ("block1", "block2", "block3")
 _PARTIAL_FIXED = "block4"
@@ -71,23 +83,36 @@ class Vocab:
 
 TRAIN = Vocab(
     name="train",
-    colour={"red": ("blood", "apple", "strawberry", "tomato"),
-            "green": ("grass", "leaf", "cucumber", "frog"),
-            "blue": ("sky", "sea", "ocean"),
-            "yellow": ("banana", "lemon", "butter")},
-    colour_frames=("the {syn} colored block", "the block that is the color of {syn}",
-                   "the {syn}-colored cube"),
-    mug={"white_mug": ("the milk colored mug", "the snow-colored cup"),
-         "black_mug": ("the night-colored mug", "the coal colored cup")},
-    shape={"circle": ("the block with no corners",),
-           "triangle": ("the block whose interior angles add up to 180 degrees",),
-           "hexagon": ("the block with the most corners",),
-           "square": ("the block with four right angles",)},
+    colour={
+        "red": ("blood", "apple", "strawberry", "tomato"),
+        "green": ("grass", "leaf", "cucumber", "frog"),
+        "blue": ("sky", "sea", "ocean"),
+        "yellow": ("banana", "lemon", "butter"),
+    },
+    colour_frames=(
+        "the {syn} colored block",
+        "the block that is the color of {syn}",
+        "the {syn}-colored cube",
+    ),
+    mug={
+        "white_mug": ("the milk colored mug", "the snow-colored cup"),
+        "black_mug": ("the night-colored mug", "the coal colored cup"),
+    },
+    shape={
+        "circle": ("the block with no corners",),
+        "triangle": ("the block whose interior angles add up to 180 degrees",),
+        "hexagon": ("the block with the most corners",),
+        "square": ("the block with four right angles",),
+    },
     closest=("the block closest to {ref}",),
     farthest=("the block farthest from {ref}",),
     second_farthest=("the block that is the second farthest from {ref}",),
-    weight={"lightest": ("the lightest block",), "heaviest": ("the heaviest movable block",),
-            "second_lightest": ("the second lightest block",), "fixed": ("the fixed block",)},
+    weight={
+        "lightest": ("the lightest block",),
+        "heaviest": ("the heaviest movable block",),
+        "second_lightest": ("the second lightest block",),
+        "fixed": ("the fixed block",),
+    },
     open=("Open the gripper.", "Please open your gripper."),
     close=("Close the gripper.", "Please close your gripper."),
     reset=("Reset the robot.", "Move the robot back to its home position."),
@@ -103,33 +128,48 @@ TRAIN = Vocab(
     chain=("Stack {objs} on top of {ref} in order.",),
     mug_chain=("Put {objs} into {mug} in order.",),
     joiners=(", then ", ", and then "),
-    dirs={"left": ("to the left of",), "right": ("to the right of",),
-          "forward": ("in front of",), "backward": ("behind",),
-          "m_left": ("to the left",), "m_right": ("to the right",), "m_forward": ("forward",),
-          "m_backward": ("backward",), "m_up": ("up",), "m_down": ("down",)},
+    dirs={
+        "left": ("to the left of",),
+        "right": ("to the right of",),
+        "forward": ("in front of",),
+        "backward": ("behind",),
+        "m_left": ("to the left",),
+        "m_right": ("to the right",),
+        "m_forward": ("forward",),
+        "m_backward": ("backward",),
+        "m_up": ("up",),
+        "m_down": ("down",),
+    },
 )
 
 HELD_OUT = Vocab(
     name="held-out",
-    colour={"red": ("ruby", "cherry", "crimson"),
-            "green": ("emerald", "jade", "lime"),
-            "blue": ("cobalt", "sapphire", "denim"),
-            "yellow": ("canary", "mustard", "sunflower")},
+    colour={
+        "red": ("ruby", "cherry", "crimson"),
+        "green": ("emerald", "jade", "lime"),
+        "blue": ("cobalt", "sapphire", "denim"),
+        "yellow": ("canary", "mustard", "sunflower"),
+    },
     colour_frames=("the {syn}-hued block", "the block painted {syn}", "the {syn}-toned cube"),
-    mug={"white_mug": ("the ivory mug", "the pearl-coloured cup"),
-         "black_mug": ("the ink-coloured mug", "the soot-colored cup")},
-    shape={"circle": ("the rounded block",),
-           "triangle": ("the three-cornered block",),
-           "hexagon": ("the six-sided block",),
-           "square": ("the box-shaped block",)},
+    mug={
+        "white_mug": ("the ivory mug", "the pearl-coloured cup"),
+        "black_mug": ("the ink-coloured mug", "the soot-colored cup"),
+    },
+    shape={
+        "circle": ("the rounded block",),
+        "triangle": ("the three-cornered block",),
+        "hexagon": ("the six-sided block",),
+        "square": ("the box-shaped block",),
+    },
     closest=("the block nearest to {ref}",),
     farthest=("the block furthest away from {ref}",),
-    second_farthest=("the block ranked second by distance from {ref}, counting from the "
-                     "furthest",),
-    weight={"lightest": ("the block that weighs the least",),
-            "heaviest": ("the weightiest block that can still be moved",),
-            "second_lightest": ("the block with the second smallest mass",),
-            "fixed": ("the block welded to the table",)},
+    second_farthest=("the block ranked second by distance from {ref}, counting from the furthest",),
+    weight={
+        "lightest": ("the block that weighs the least",),
+        "heaviest": ("the weightiest block that can still be moved",),
+        "second_lightest": ("the block with the second smallest mass",),
+        "fixed": ("the block welded to the table",),
+    },
     open=("Spread your fingers apart.", "Let the gripper jaws open wide."),
     close=("Shut your fingers.", "Bring the gripper jaws together."),
     reset=("Return your arm to where it started.", "Go back to the starting pose."),
@@ -145,17 +185,31 @@ HELD_OUT = Vocab(
     chain=("Build a tower on {ref} from {objs}, bottom to top.",),
     mug_chain=("Fill {mug} with {objs}, one after another.",),
     joiners=("; after that, ", ". Once done, "),
-    dirs={"left": ("on the left side of",), "right": ("on the right side of",),
-          "forward": ("farther from you than",), "backward": ("closer to you than",),
-          "m_left": ("leftward",), "m_right": ("rightward",), "m_forward": ("away from your base",),
-          "m_backward": ("toward your base",), "m_up": ("upward",), "m_down": ("downward",)},
+    dirs={
+        "left": ("on the left side of",),
+        "right": ("on the right side of",),
+        "forward": ("farther from you than",),
+        "backward": ("closer to you than",),
+        "m_left": ("leftward",),
+        "m_right": ("rightward",),
+        "m_forward": ("away from your base",),
+        "m_backward": ("toward your base",),
+        "m_up": ("upward",),
+        "m_down": ("downward",),
+    },
 )
 
 _VOCABS = {"train": TRAIN, "held-out": HELD_OUT}
 
 _OFFSET = {"left": (0.0, 1.0), "right": (0.0, -1.0), "forward": (1.0, 0.0), "backward": (-1.0, 0.0)}
-_MOVE = {"left": (0, 1, 0), "right": (0, -1, 0), "forward": (1, 0, 0), "backward": (-1, 0, 0),
-         "up": (0, 0, 1), "down": (0, 0, -1)}
+_MOVE = {
+    "left": (0, 1, 0),
+    "right": (0, -1, 0),
+    "forward": (1, 0, 0),
+    "backward": (-1, 0, 0),
+    "up": (0, 0, 1),
+    "down": (0, 0, -1),
+}
 _MIRROR = {"left": "right", "right": "left"}
 _MAX_REDRAWS = 10
 
@@ -195,8 +249,9 @@ class _Gen:
 
     # object references
 
-    def block(self, exclude: Sequence[str] = (), *, movable: bool = True,
-              allow_rule: bool = True) -> _Ref:
+    def block(
+        self, exclude: Sequence[str] = (), *, movable: bool = True, allow_rule: bool = True
+    ) -> _Ref:
         if self.scene == "partial":
             return self._partial_block(exclude, movable, allow_rule)
         names = [n for n in _OBS_BLOCKS if n not in exclude]
@@ -213,14 +268,20 @@ class _Gen:
         return _Ref(self.pick(self.v.shape[shape]), name=name, kind="shape")
 
     def _partial_block(self, exclude: Sequence[str], movable: bool, allow_rule: bool) -> _Ref:
-        pool = [n for n in (*_PARTIAL_MOVABLE, *(() if movable else (_PARTIAL_FIXED,)))
-                if n not in exclude]
+        pool = [
+            n
+            for n in (*_PARTIAL_MOVABLE, *(() if movable else (_PARTIAL_FIXED,)))
+            if n not in exclude
+        ]
         if allow_rule and self.rng.random() < self.p:
             # Weight rules resolve over the movable blocks; only use one whose answer is free.
             masses = {"block1": 0.01, "block2": 0.03, "block3": 0.05}
             ordered = sorted(masses, key=masses.__getitem__)
-            options = {"lightest": ordered[0], "second_lightest": ordered[1],
-                       "heaviest": ordered[-1]}
+            options = {
+                "lightest": ordered[0],
+                "second_lightest": ordered[1],
+                "heaviest": ordered[-1],
+            }
             if not movable:
                 options["fixed"] = _PARTIAL_FIXED
             free = [r for r, n in options.items() if n not in exclude]
@@ -290,7 +351,9 @@ class _Code:
             self.lines.append(f"{_var(a)}_pos, {_var(a)}_quat = pri.get_obj_pose('{a}')")
             for n in others:
                 self.lines.append(f"{_var(n)}_pos, {_var(n)}_quat = pri.get_obj_pose('{n}')")
-            items = ", ".join(f"'{n}': np.linalg.norm({_var(a)}_pos - {_var(n)}_pos)" for n in others)
+            items = ", ".join(
+                f"'{n}': np.linalg.norm({_var(a)}_pos - {_var(n)}_pos)" for n in others
+            )
             self.lines.append(f"distances = {{{items}}}")
             self.lines.append("ranked = sorted(distances.items(), key=lambda item: item[1])")
             pick = {"closest": 0, "farthest": -1, "second_farthest": -2}[ref.rule]
@@ -342,7 +405,8 @@ class _Code:
                 L.append(f"pri.grab({top})")
                 pos, quat = self.pose(self.resolve(c.ref))
                 dx, dy = _OFFSET[c.direction]
-                L.append(f"target_pos = {pos} + np.array([{_num(dx * c.dist)}, {_num(dy * c.dist)}, 0.1])")
+                off = f"{_num(dx * c.dist)}, {_num(dy * c.dist)}, 0.1"
+                L.append(f"target_pos = {pos} + np.array([{off}])")
                 L.append(f"pri.move(target_pos, {quat})")
                 L.append("pri.gripper_ctrl('open')")
             case "middle":
@@ -385,8 +449,11 @@ def _move_clause(g: _Gen, steps: int, perspective: str = "") -> _Clause:
     words: list[str] = []
     dz = 0.0  # the arm reaches about 12 cm below its home height
     for _ in range(steps):
-        options = ["left", "right"] if perspective else ["left", "right", "forward", "backward",
-                                                         "up", "down"]
+        options = (
+            ["left", "right"]
+            if perspective
+            else ["left", "right", "forward", "backward", "up", "down"]
+        )
         spoken = g.pick(options)
         d, dtext = g.dist(5, 10 if spoken == "down" else 20)
         if spoken == "down" and dz - d < -0.12:
@@ -394,17 +461,25 @@ def _move_clause(g: _Gen, steps: int, perspective: str = "") -> _Clause:
         dz += d if spoken == "up" else -d if spoken == "down" else 0.0
         if perspective == "facing":
             actual = _MIRROR[spoken]
-            words.append(f"move your gripper {dtext} to my {spoken}" if v is TRAIN
-                         else f"shift your hand {dtext} toward my {spoken}")
+            words.append(
+                f"move your gripper {dtext} to my {spoken}"
+                if v is TRAIN
+                else f"shift your hand {dtext} toward my {spoken}"
+            )
         elif perspective == "same":
             actual = spoken
-            words.append(f"move your gripper {dtext} to my {spoken}" if v is TRAIN
-                         else f"shift your hand {dtext} toward my {spoken}")
+            words.append(
+                f"move your gripper {dtext} to my {spoken}"
+                if v is TRAIN
+                else f"shift your hand {dtext} toward my {spoken}"
+            )
         else:
             actual = spoken
             words.append(g.pick(v.move).format(dist=dtext, dir=g.pick(v.dirs[f"m_{spoken}"])))
         moves.append((d, actual))
-    joined = words[0] if len(words) == 1 else ", then ".join(words[:-1]) + ", and finally " + words[-1]
+    joined = (
+        words[0] if len(words) == 1 else ", then ".join(words[:-1]) + ", and finally " + words[-1]
+    )
     if perspective:
         prefix = g.pick(v.facing if perspective == "facing" else v.same_way)
         text = f"{prefix} {joined}."
@@ -439,33 +514,51 @@ def _clause(g: _Gen, family: str) -> _Clause:
         case "move_to_object":
             obj = g.mug() if g.rng.random() < 0.3 else _obj_or_relative(g)
             d, dtext = g.dist(10, 20)
-            return _Clause("above", obj=obj, dist=d, text=g.pick(v.above).format(dist=dtext, obj=obj.words))
+            return _Clause(
+                "above", obj=obj, dist=d, text=g.pick(v.above).format(dist=dtext, obj=obj.words)
+            )
         case "pick_up":
             obj = _obj_or_relative(g)
             return _Clause("pick", obj=obj, text=g.pick(v.pick).format(obj=obj.words))
         case "place_next_to":
             obj = g.block()
-            ref = g.mug() if g.rng.random() < 0.25 else g.block(_names(obj), movable=False,
-                                                                allow_rule=False)
+            ref = (
+                g.mug()
+                if g.rng.random() < 0.25
+                else g.block(_names(obj), movable=False, allow_rule=False)
+            )
             d, dtext = g.dist(10, 15)
             direction = g.pick(list(_OFFSET))
-            text = g.pick(v.next_to).format(obj=obj.words, dist=dtext, ref=ref.words,
-                                            dir=g.pick(v.dirs[direction]))
+            text = g.pick(v.next_to).format(
+                obj=obj.words, dist=dtext, ref=ref.words, dir=g.pick(v.dirs[direction])
+            )
             return _Clause("next", obj=obj, ref=ref, dist=d, direction=direction, text=text)
         case "place_middle":
             obj = g.block()
             a = g.block(_names(obj), movable=False, allow_rule=False)
-            b = g.mug() if g.rng.random() < 0.3 else g.block(_names(obj, a), movable=False,
-                                                             allow_rule=False)
-            return _Clause("middle", obj=obj, ref=a, ref2=b,
-                           text=g.pick(v.middle).format(obj=obj.words, a=a.words, b=b.words))
+            b = (
+                g.mug()
+                if g.rng.random() < 0.3
+                else g.block(_names(obj, a), movable=False, allow_rule=False)
+            )
+            return _Clause(
+                "middle",
+                obj=obj,
+                ref=a,
+                ref2=b,
+                text=g.pick(v.middle).format(obj=obj.words, a=a.words, b=b.words),
+            )
         case "put_in_mug":
             obj, mug = g.block(), g.mug()
-            return _Clause("mug", obj=obj, ref=mug, text=g.pick(v.in_mug).format(obj=obj.words, mug=mug.words))
+            return _Clause(
+                "mug", obj=obj, ref=mug, text=g.pick(v.in_mug).format(obj=obj.words, mug=mug.words)
+            )
         case "stack_on_block":
             obj = g.block()
             ref = g.block(_names(obj), movable=False, allow_rule=False)
-            return _Clause("stack", obj=obj, ref=ref, text=g.pick(v.stack).format(obj=obj.words, ref=ref.words))
+            return _Clause(
+                "stack", obj=obj, ref=ref, text=g.pick(v.stack).format(obj=obj.words, ref=ref.words)
+            )
     raise AssertionError(family)
 
 
@@ -499,8 +592,9 @@ def build_task(g: _Gen, family: str) -> tuple[str, str, list[str]]:
             clauses, text = _chain_mug_then(g)
     elif family == "combined":
         first = _clause(g, g.pick(["place_next_to", "put_in_mug", "stack_on_block", "pick_up"]))
-        second_family = g.pick(["stack_on_block", "put_in_mug", "gripper_move", "move_to_object",
-                                "open_close_reset"])
+        second_family = g.pick(
+            ["stack_on_block", "put_in_mug", "gripper_move", "move_to_object", "open_close_reset"]
+        )
         used = _names(first.obj)
         for _ in range(20):
             second = _clause(g, second_family)
@@ -521,8 +615,9 @@ def build_task(g: _Gen, family: str) -> tuple[str, str, list[str]]:
     last_places = clauses[-1].places or clauses[-1].op == "pick"
     if last_places:
         code.lines.append("pri.reset_robot()")
-    kinds = sorted({r.kind for c in clauses for r in (c.obj, c.ref, c.ref2)
-                    if r is not None and r.implicit})
+    kinds = sorted(
+        {r.kind for c in clauses for r in (c.obj, c.ref, c.ref2) if r is not None and r.implicit}
+    )
     cues = ("facing", "face to face", "looking where you look", "same direction")
     if any(c.op == "move" and any(q in c.text.lower() for q in cues) for c in clauses):
         kinds.append("perspective")
@@ -543,9 +638,18 @@ def _chain_mug_then(g: _Gen) -> tuple[list[_Clause], str]:
 def _plan(n: int, rng: random.Random) -> list[str]:
     """Families for n tasks: every family at least once (n >= 10), the rest weighted roughly
     as LDIP.md's counts."""
-    weights = {"open_close_reset": 4, "gripper_move": 24, "move_to_object": 26, "pick_up": 12,
-               "place_next_to": 28, "place_middle": 4, "put_in_mug": 16, "stack_on_block": 28,
-               "stack_on_mug": 36, "combined": 34}
+    weights = {
+        "open_close_reset": 4,
+        "gripper_move": 24,
+        "move_to_object": 26,
+        "pick_up": 12,
+        "place_next_to": 28,
+        "place_middle": 4,
+        "put_in_mug": 16,
+        "stack_on_block": 28,
+        "stack_on_mug": 36,
+        "combined": 34,
+    }
     fams = list(FAMILIES[: min(n, len(FAMILIES))])
     rest = rng.choices(list(weights), weights=list(weights.values()), k=max(0, n - len(fams)))
     out = fams + rest
@@ -553,9 +657,16 @@ def _plan(n: int, rng: random.Random) -> list[str]:
     return out
 
 
-def generate_suite(*, n: int, seed: int = 0, scene: Literal["observable", "partial"] | str = "observable",
-                   vocab: str = "train", layout_seed: int | None = None, workers: int = 2,
-                   p_implicit: float = 0.5) -> list[dict[str, Any]]:
+def generate_suite(
+    *,
+    n: int,
+    seed: int = 0,
+    scene: Literal["observable", "partial"] | str = "observable",
+    vocab: str = "train",
+    layout_seed: int | None = None,
+    workers: int = 2,
+    p_implicit: float = 0.5,
+) -> list[dict[str, Any]]:
     """Generate `n` tasks and ground their goals in our simulator.
 
     Args:
@@ -593,9 +704,14 @@ def generate_suite(*, n: int, seed: int = 0, scene: Literal["observable", "parti
     todo = list(range(len(drafts)))
     with SandboxPool(max(1, workers)) as pool, ThreadPoolExecutor(max(1, workers)) as ex:
         for _ in range(_MAX_REDRAWS):
-            got = list(ex.map(lambda i: pool.execute(drafts[i][2], scene=scene,
-                                                     layout_seed=layout_seed, timeout_s=60.0),
-                              todo))
+            got = list(
+                ex.map(
+                    lambda i: pool.execute(
+                        drafts[i][2], scene=scene, layout_seed=layout_seed, timeout_s=60.0
+                    ),
+                    todo,
+                )
+            )
             failed = []
             for i, out in zip(todo, got, strict=True):
                 outcomes[i] = out
@@ -611,8 +727,10 @@ def generate_suite(*, n: int, seed: int = 0, scene: Literal["observable", "parti
     tasks = []
     for (family, text, code, kinds), out in zip(drafts, outcomes, strict=True):
         if not out.ok or out.final_state is None:
-            raise RuntimeError(f"reference code failed in the simulator ({out.error_kind}: "
-                               f"{out.error_message}, line {out.error_line}):\n{code}")
+            raise RuntimeError(
+                f"reference code failed in the simulator ({out.error_kind}: "
+                f"{out.error_message}, line {out.error_line}):\n{code}"
+            )
         task: dict[str, Any] = {
             "instruction": text,
             "code": f"```python\n{code}```",
@@ -636,9 +754,27 @@ def vocabulary_words(v: Vocab) -> set[str]:
             out.update(words)
     for syns in v.colour.values():
         out.update(syns)
-    for name in ("colour_frames", "closest", "farthest", "second_farthest", "open", "close",
-                 "reset", "move", "facing", "same_way", "above", "pick", "next_to", "middle",
-                 "in_mug", "stack", "chain", "mug_chain", "joiners"):
+    for name in (
+        "colour_frames",
+        "closest",
+        "farthest",
+        "second_farthest",
+        "open",
+        "close",
+        "reset",
+        "move",
+        "facing",
+        "same_way",
+        "above",
+        "pick",
+        "next_to",
+        "middle",
+        "in_mug",
+        "stack",
+        "chain",
+        "mug_chain",
+        "joiners",
+    ):
         out.update(getattr(v, name))
     return out
 

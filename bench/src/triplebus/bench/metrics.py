@@ -15,7 +15,6 @@ from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import msgspec
-
 from triplebus.runtime.scoring import SUCCESS_THRESHOLD, Aggregate, aggregate
 
 __all__ = ["Row", "Stat", "by_group", "mean_std", "summarize", "summary_table"]
@@ -56,7 +55,9 @@ class Row(msgspec.Struct, kw_only=True):
 def _agg(rows: Iterable[Row], published: bool = False) -> Aggregate:
     if published:
         use = [r for r in rows if r.err_published is not None]
-        return aggregate((r.executed, r.err_published or 0.0, bool(r.success_published)) for r in use)
+        return aggregate(
+            (r.executed, r.err_published or 0.0, bool(r.success_published)) for r in use
+        )
     use = [r for r in rows if r.err is not None]
     return aggregate((r.executed, r.err or 0.0, r.success) for r in use)
 
@@ -76,6 +77,7 @@ class Stat(msgspec.Struct, kw_only=True):
 
 def mean_std(aggs: Sequence[Aggregate]) -> Stat:
     """Mean ± std over the runs' aggregates (std 0 for one run)."""
+
     def ms(xs: list[float]) -> tuple[float, float]:
         if not xs:
             return 0.0, 0.0
@@ -85,8 +87,16 @@ def mean_std(aggs: Sequence[Aggregate]) -> Stat:
     err, err_s = ms([a.err for a in aggs])
     esr, esr_s = ms([a.esr for a in aggs])
     tasks = round(statistics.fmean([a.tasks for a in aggs])) if aggs else 0
-    return Stat(tasks=tasks, runs=len(aggs), sr=sr, sr_std=sr_s, err=err, err_std=err_s,
-                esr=esr, esr_std=esr_s)
+    return Stat(
+        tasks=tasks,
+        runs=len(aggs),
+        sr=sr,
+        sr_std=sr_s,
+        err=err,
+        err_std=err_s,
+        esr=esr,
+        esr_std=esr_s,
+    )
 
 
 def summarize(rows: Iterable[Row], *, published: bool = False) -> Stat:
@@ -98,8 +108,9 @@ def summarize(rows: Iterable[Row], *, published: bool = False) -> Stat:
     return mean_std([a for a in aggs if a.tasks])
 
 
-def by_group(rows: Iterable[Row], key: Callable[[Row], Any], *,
-             published: bool = False) -> dict[Any, Stat]:
+def by_group(
+    rows: Iterable[Row], key: Callable[[Row], Any], *, published: bool = False
+) -> dict[Any, Stat]:
     """`summarize` per value of `key(row)` (family, level, method, epoch...), sorted by key."""
     groups: dict[Any, list[Row]] = defaultdict(list)
     for r in rows:
@@ -118,15 +129,26 @@ def summary_table(rows: Sequence[Row], *, threshold: float = SUCCESS_THRESHOLD) 
         entry: dict[str, Any] = {
             "overall": msgspec.to_builtins(summarize(final)),
             "overall_published": msgspec.to_builtins(summarize(final, published=True)),
-            "by_family": {k: msgspec.to_builtins(v) for k, v in by_group(final, lambda r: r.family).items()},
-            "by_level": {str(k): msgspec.to_builtins(v) for k, v in by_group(final, lambda r: r.level).items()},
-            "by_level_published": {str(k): msgspec.to_builtins(v) for k, v in
-                                   by_group(final, lambda r: r.level, published=True).items()},
-            "by_family_published": {k: msgspec.to_builtins(v) for k, v in
-                                    by_group(final, lambda r: r.family, published=True).items()},
+            "by_family": {
+                k: msgspec.to_builtins(v) for k, v in by_group(final, lambda r: r.family).items()
+            },
+            "by_level": {
+                str(k): msgspec.to_builtins(v)
+                for k, v in by_group(final, lambda r: r.level).items()
+            },
+            "by_level_published": {
+                str(k): msgspec.to_builtins(v)
+                for k, v in by_group(final, lambda r: r.level, published=True).items()
+            },
+            "by_family_published": {
+                k: msgspec.to_builtins(v)
+                for k, v in by_group(final, lambda r: r.family, published=True).items()
+            },
         }
         if len(epochs) > 1:
-            entry["by_epoch"] = {str(e): msgspec.to_builtins(summarize(rs)) for e, rs in sorted(epochs.items())}
+            entry["by_epoch"] = {
+                str(e): msgspec.to_builtins(summarize(rs)) for e, rs in sorted(epochs.items())
+            }
         out["methods"][method] = entry
     return out
 

@@ -40,15 +40,23 @@ def _fmt(stat: dict[str, Any], key: str, pct: bool) -> str:
 
 
 def _table(title: str, groups: dict[str, dict[str, Any]], label: str) -> list[str]:
-    lines = [f"### {title}", "", f"| {label} | tasks | SR | Err | ESR |", "|---|---:|---:|---:|---:|"]
+    lines = [
+        f"### {title}",
+        "",
+        f"| {label} | tasks | SR | Err | ESR |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for k, st in groups.items():
-        lines.append(f"| {k} | {st.get('tasks', 0)} | {_fmt(st, 'sr', True)} | "
-                     f"{_fmt(st, 'err', False)} | {_fmt(st, 'esr', True)} |")
+        lines.append(
+            f"| {k} | {st.get('tasks', 0)} | {_fmt(st, 'sr', True)} | "
+            f"{_fmt(st, 'err', False)} | {_fmt(st, 'esr', True)} |"
+        )
     return [*lines, ""]
 
 
-def _bar_plot(path: Path, title: str, series: dict[str, dict[str, dict[str, Any]]],
-              categories: Sequence[str]) -> None:
+def _bar_plot(
+    path: Path, title: str, series: dict[str, dict[str, dict[str, Any]]], categories: Sequence[str]
+) -> None:
     """SR (top) and Err (bottom) per category, one bar group per series (method)."""
     import matplotlib
 
@@ -56,8 +64,9 @@ def _bar_plot(path: Path, title: str, series: dict[str, dict[str, dict[str, Any]
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, (ax_sr, ax_err) = plt.subplots(2, 1, figsize=(max(6.0, 0.7 * len(categories) + 3), 6.5),
-                                        sharex=True)
+    fig, (ax_sr, ax_err) = plt.subplots(
+        2, 1, figsize=(max(6.0, 0.7 * len(categories) + 3), 6.5), sharex=True
+    )
     x = np.arange(len(categories))
     width = 0.8 / max(1, len(series))
     for i, (name, groups) in enumerate(series.items()):
@@ -131,29 +140,49 @@ def write_report(out: str | Path, figures: dict[str, Any], rows: Sequence[Row]) 
     ]
     for name, m in methods.items():
         o, p = m["overall"], m["overall_published"]
-        lines.append(f"| {name} | {o['tasks']} | {_fmt(o, 'sr', True)} | {_fmt(o, 'err', False)} | "
-                     f"{_fmt(o, 'esr', True)} | {_fmt(p, 'sr', True) if p['tasks'] else '—'} | "
-                     f"{_fmt(p, 'err', False) if p['tasks'] else '—'} |")
+        lines.append(
+            f"| {name} | {o['tasks']} | {_fmt(o, 'sr', True)} | {_fmt(o, 'err', False)} | "
+            f"{_fmt(o, 'esr', True)} | {_fmt(p, 'sr', True) if p['tasks'] else '—'} | "
+            f"{_fmt(p, 'err', False) if p['tasks'] else '—'} |"
+        )
     lines.append("")
     fid = figures.get("reground_fidelity") or {}
     if fid:
-        lines += [f"Re-grounded vs published goals: {fid.get('match_rate', 0.0):.1%} within the "
-                  f"success threshold, mean L1 {fid.get('mean_l1', 0.0):.4f}, median "
-                  f"{fid.get('median_l1', 0.0):.4f} (n = {fid.get('n', 0)}).", ""]
+        lines += [
+            f"Re-grounded vs published goals: {fid.get('match_rate', 0.0):.1%} within the "
+            f"success threshold, mean L1 {fid.get('mean_l1', 0.0):.4f}, median "
+            f"{fid.get('median_l1', 0.0):.4f} (n = {fid.get('n', 0)}).",
+            "",
+        ]
     lines += [RULES_NOTE, "", TASK_ORDER_NOTE, ""]
 
     levels = [str(lv) for lv in LEVELS]
     families = sorted({r.family for r in rows})
     plots: list[tuple[str, str]] = []
     if methods:
-        _bar_plot(out / "by_level.png", "SR and Err by complexity level",
-                  {n: m["by_level"] for n, m in methods.items()}, levels)
-        _bar_plot(out / "by_family.png", "SR and Err by task family",
-                  {n: m["by_family"] for n, m in methods.items()}, families)
-        _bar_plot(out / "methods.png", "SR and Err per method",
-                  {"all tasks": {n: m["overall"] for n, m in methods.items()}}, list(methods))
-        plots += [("by_level.png", "By complexity level"), ("by_family.png", "By family"),
-                  ("methods.png", "Per method")]
+        _bar_plot(
+            out / "by_level.png",
+            "SR and Err by complexity level",
+            {n: m["by_level"] for n, m in methods.items()},
+            levels,
+        )
+        _bar_plot(
+            out / "by_family.png",
+            "SR and Err by task family",
+            {n: m["by_family"] for n, m in methods.items()},
+            families,
+        )
+        _bar_plot(
+            out / "methods.png",
+            "SR and Err per method",
+            {"all tasks": {n: m["overall"] for n, m in methods.items()}},
+            list(methods),
+        )
+        plots += [
+            ("by_level.png", "By complexity level"),
+            ("by_family.png", "By family"),
+            ("methods.png", "Per method"),
+        ]
         if any("by_epoch" in m for m in methods.values()):
             _epoch_plot(out / "epochs.png", methods)
             plots.append(("epochs.png", "Per epoch"))
@@ -167,31 +196,47 @@ def write_report(out: str | Path, figures: dict[str, Any], rows: Sequence[Row]) 
             lines += _table("By epoch", m["by_epoch"], "epoch")
     libs = figures.get("library") or []
     if libs:
-        lines += ["## Library after each pass", "",
-                  "Epoch -1 is the library as the deployment started (seed demonstrations and "
-                  "APIs). 'learned here' = APIs added since then.", "",
-                  "| method | run | epoch | version | demos | APIs | learned here | non-built-in APIs |",
-                  "|---|---:|---:|---:|---:|---:|---|---|"]
+        lines += [
+            "## Library after each pass",
+            "",
+            "Epoch -1 is the library as the deployment started (seed demonstrations and "
+            "APIs). 'learned here' = APIs added since then.",
+            "",
+            "| method | run | epoch | version | demos | APIs | learned here | non-built-in APIs |",
+            "|---|---:|---:|---:|---:|---:|---|---|",
+        ]
         for lib in libs:
             new = ", ".join(lib.get("new", [])) or "—"
             learned = ", ".join(lib.get("learned", [])) or "—"
-            lines.append(f"| {lib.get('method')} | {lib.get('run')} | {lib.get('epoch')} | "
-                         f"{lib.get('version', '?')} | {lib.get('n_demos', '?')} | "
-                         f"{lib.get('n_apis', '?')} | {new} | {learned} |")
+            lines.append(
+                f"| {lib.get('method')} | {lib.get('run')} | {lib.get('epoch')} | "
+                f"{lib.get('version', '?')} | {lib.get('n_demos', '?')} | "
+                f"{lib.get('n_apis', '?')} | {new} | {learned} |"
+            )
         lines.append("")
-    lines += ["## Complexity levels", "",
-              "level = 1 + min(implicit terms, 3) + length bucket of the reference code's API "
-              "calls (1–2 → 0, 3–5 → 1, 6–10 → 2, ≥ 11 → 3); see `triplebus.bench.levels`.", ""]
+    lines += [
+        "## Complexity levels",
+        "",
+        "level = 1 + min(implicit terms, 3) + length bucket of the reference code's API "
+        "calls (1-2 → 0, 3-5 → 1, 6-10 → 2, ≥ 11 → 3); see `triplebus.bench.levels`.",
+        "",
+    ]
     lines += ["## Plots", ""] + [f"### {t}\n\n![{t}]({f})\n" for f, t in plots]
     failed = [r for r in rows if not r.success]
     if failed:
-        lines += ["## Failed episodes (first 30)", "", "| method | epoch | # | outcome | err | "
-                  "instruction | why |", "|---|---:|---:|---|---:|---|---|"]
+        lines += [
+            "## Failed episodes (first 30)",
+            "",
+            "| method | epoch | # | outcome | err | instruction | why |",
+            "|---|---:|---:|---|---:|---|---|",
+        ]
         for r in failed[:30]:
             why = (r.error or "").replace("|", "/").replace("\n", " ")[:90]
             err = f"{r.err:.3f}" if r.err is not None else "—"
-            lines.append(f"| {r.method} | {r.epoch} | {r.index} | {r.outcome} | {err} | "
-                         f"{r.instruction.replace('|', '/')[:70]} | {why} |")
+            lines.append(
+                f"| {r.method} | {r.epoch} | {r.index} | {r.outcome} | {err} | "
+                f"{r.instruction.replace('|', '/')[:70]} | {why} |"
+            )
         lines.append("")
     md = out / "report.md"
     md.write_text("\n".join(lines), encoding="utf-8")

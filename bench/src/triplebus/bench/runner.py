@@ -26,7 +26,6 @@ from pathlib import Path
 from typing import Any, Literal
 
 import msgspec
-
 from triplebus.bench.metrics import Row, summarize, summary_table
 from triplebus.bench.suite import BenchTask, Suite, load_suite
 
@@ -98,8 +97,17 @@ def read_rows(path: Path) -> list[Row]:
     return rows
 
 
-def score_row(task: BenchTask, res: Any, *, method: str, run: int, epoch: int, suite: Suite,
-              metric: Literal["l1", "l2"] = "l1", wall_s: float = 0.0) -> Row:
+def score_row(
+    task: BenchTask,
+    res: Any,
+    *,
+    method: str,
+    run: int,
+    epoch: int,
+    suite: Suite,
+    metric: Literal["l1", "l2"] = "l1",
+    wall_s: float = 0.0,
+) -> Row:
     """A `Row` from an `EpisodeResult` (or None when the bus gave no result)."""
     from triplebus.runtime.scoring import SUCCESS_THRESHOLD, score
 
@@ -116,15 +124,26 @@ def score_row(task: BenchTask, res: Any, *, method: str, run: int, epoch: int, s
 
     err, err_pub = err_of(task.goal), err_of(task.published)
     return Row(
-        method=method, run=run, epoch=epoch, index=task.index, instruction=task.instruction,
-        family=task.family, level=task.level, implicit=task.implicit, api_calls=task.api_calls,
-        outcome=res.outcome if res is not None else "timeout", executed=executed, err=err,
+        method=method,
+        run=run,
+        epoch=epoch,
+        index=task.index,
+        instruction=task.instruction,
+        family=task.family,
+        level=task.level,
+        implicit=task.implicit,
+        api_calls=task.api_calls,
+        outcome=res.outcome if res is not None else "timeout",
+        executed=executed,
+        err=err,
         success=executed and err is not None and err < SUCCESS_THRESHOLD,
         err_published=err_pub,
         success_published=None if err_pub is None else executed and err_pub < SUCCESS_THRESHOLD,
-        attempts=res.attempts if res is not None else 0, wall_s=wall_s,
+        attempts=res.attempts if res is not None else 0,
+        wall_s=wall_s,
         llm_s=res.llm_latency_s if res is not None else 0.0,
-        tasks=list(res.tasks) if res is not None else [], code=res.code if res is not None else "",
+        tasks=list(res.tasks) if res is not None else [],
+        code=res.code if res is not None else "",
         error=(res.error if res is not None else "no episode result from the bus"),
         learned=list(res.learned) if res is not None else [],
         library_version=res.library_version if res is not None else 0,
@@ -167,9 +186,14 @@ class _Progress:
                 TimeRemainingColumn,
             )
 
-            self._bar = Progress(TextColumn("{task.description}"), BarColumn(),
-                                 MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-                                 console=console)
+            self._bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=console,
+            )
             self._job = self._bar.add_task("episodes", total=total)
 
     def __enter__(self) -> _Progress:
@@ -198,16 +222,37 @@ def _deployment(opts: BenchOptions, method: str, run_dir: Path) -> Any:
     from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 
     n = max(1, opts.workers)
-    roles = ["recorder", "sim", *(["perception"] if opts.perception else []), "library",
-             "simplifier", "solver", "summarizer", "supervisor"]
+    roles = [
+        "recorder",
+        "sim",
+        *(["perception"] if opts.perception else []),
+        "library",
+        "simplifier",
+        "solver",
+        "summarizer",
+        "supervisor",
+    ]
     procs = [ProcSpec(role=r, count=n if r == "sim" else 1) for r in roles]
-    cfg = DeploymentConfig(ns=f"bench{random.randrange(1 << 30):x}", hub=free_hub(),
-                           run_dir=str(run_dir), processes=procs, ready_timeout_s=300.0)
-    sup = [f"concurrency={n}", f"metric={opts.metric}", f"perception={str(opts.perception).lower()}"]
+    cfg = DeploymentConfig(
+        ns=f"bench{random.randrange(1 << 30):x}",
+        hub=free_hub(),
+        run_dir=str(run_dir),
+        processes=procs,
+        ready_timeout_s=300.0,
+    )
+    sup = [
+        f"concurrency={n}",
+        f"metric={opts.metric}",
+        f"perception={str(opts.perception).lower()}",
+    ]
     sets = _merge(
-        {"supervisor": sup, "library": [f"embedder={opts.embedder}"],
-         # The solver and simplifier each serve up to n episodes at once.
-         "solver": [f"concurrency={n}"], "simplifier": [f"concurrency={n}"]},
+        {
+            "supervisor": sup,
+            "library": [f"embedder={opts.embedder}"],
+            # The solver and simplifier each serve up to n episodes at once.
+            "solver": [f"concurrency={n}"],
+            "simplifier": [f"concurrency={n}"],
+        },
         library_sets(opts.library_mode),
         _backend_sets(opts.backends),
     )
@@ -231,8 +276,13 @@ def _library_version(node: Any) -> dict[str, Any]:
     from triplebus.runtime.llm import BUILTIN_APIS
 
     builtin = {a.name for a in BUILTIN_APIS}
-    return {"version": rep.version, "n_demos": rep.n_demos, "n_apis": rep.n_apis,
-            "apis": list(rep.apis), "learned": [a for a in rep.apis if a not in builtin]}
+    return {
+        "version": rep.version,
+        "n_demos": rep.n_demos,
+        "n_apis": rep.n_apis,
+        "apis": list(rep.apis),
+        "learned": [a for a in rep.apis if a not in builtin],
+    }
 
 
 def _order_indices(opts: BenchOptions) -> list[int]:
@@ -248,8 +298,13 @@ def _order(suite: Suite, opts: BenchOptions) -> list[BenchTask]:
     return [suite.tasks[i] for i in _order_indices(opts)]
 
 
-def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
-              on_row: Callable[[Row], None] | None = None) -> dict[str, Any]:
+def run_bench(
+    opts: BenchOptions,
+    *,
+    console: Any = None,
+    progress: bool = True,
+    on_row: Callable[[Row], None] | None = None,
+) -> dict[str, Any]:
     """Run (or resume) a benchmark and write results.jsonl / results.json / report.md.
 
     Returns:
@@ -260,7 +315,6 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
         RuntimeError: the processes did not come up (names them and their logs).
     """
     from rich.console import Console
-
     from triplebus.agents.supervisor import METHODS
     from triplebus.bench.report import write_report
     from triplebus.cli._run import submit
@@ -278,11 +332,14 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
 
     with console.status("re-grounding goals in our simulator (cached per file hash)…"):
         order = _order_indices(opts)
-        suite = load_suite(opts.file, cache_dir=out, workers=max(1, min(opts.workers, 4)),
-                           only=order)
+        suite = load_suite(
+            opts.file, cache_dir=out, workers=max(1, min(opts.workers, 4)), only=order
+        )
     if suite.layout_seeds:
-        console.print(f"[yellow]warning:[/] the file asks for layout seed(s) {suite.layout_seeds}; "
-                      "episodes run the published layout (TaskSubmission has no layout field)")
+        console.print(
+            f"[yellow]warning:[/] the file asks for layout seed(s) {suite.layout_seeds}; "
+            "episodes run the published layout (TaskSubmission has no layout field)"
+        )
     reground_s = time.monotonic() - t_start
     tasks = _order(suite, opts)
     jsonl = out / "results.jsonl"
@@ -303,8 +360,12 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
         bar.succ = sum(1 for r in rows if r.success)
         for method in opts.methods:
             for run in range(opts.runs):
-                todo = [(e, t) for e in range(opts.epochs + 1) for t in tasks
-                        if (method, run, e, t.index) not in done]
+                todo = [
+                    (e, t)
+                    for e in range(opts.epochs + 1)
+                    for t in tasks
+                    if (method, run, e, t.index) not in done
+                ]
                 if not todo:
                     continue
                 run_dir = out / method / f"run{run}"
@@ -317,27 +378,53 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
                         dep.wait_ready(node)
                         start = _library_version(node)
                         seeded = set(start.get("apis", []))
-                        if not any(x.get("method") == method and x.get("run") == run
-                                   and x.get("epoch") == -1 for x in libraries):
-                            _log_library(out, libraries, {"method": method, "run": run,
-                                                          "epoch": -1, **start, "new": []})
+                        if not any(
+                            x.get("method") == method
+                            and x.get("run") == run
+                            and x.get("epoch") == -1
+                            for x in libraries
+                        ):
+                            _log_library(
+                                out,
+                                libraries,
+                                {"method": method, "run": run, "epoch": -1, **start, "new": []},
+                            )
                         for epoch in range(opts.epochs + 1):
                             pending = [t for e, t in todo if e == epoch]
                             label = f"{method} r{run} e{epoch}"
 
-                            def one(task: BenchTask, epoch: int = epoch, label: str = label) -> None:
+                            def one(
+                                task: BenchTask,
+                                epoch: int = epoch,
+                                label: str = label,
+                                method: str = method,
+                                run: int = run,
+                            ) -> None:
                                 t0 = time.monotonic()
                                 goal = task.goal or task.published
                                 try:
-                                    res = submit(node, task.instruction,
-                                                 task_id=f"{suite.digest[:8]}-{task.index}",
-                                                 timeout=opts.timeout, goal=goal, method=method,
-                                                 perception=opts.perception, scene=suite.scene)
+                                    res = submit(
+                                        node,
+                                        task.instruction,
+                                        task_id=f"{suite.digest[:8]}-{task.index}",
+                                        timeout=opts.timeout,
+                                        goal=goal,
+                                        method=method,
+                                        perception=opts.perception,
+                                        scene=suite.scene,
+                                    )
                                 except TriplebusError:
                                     res = None
-                                row = score_row(task, res, method=method, run=run, epoch=epoch,
-                                                suite=suite, metric=opts.metric,
-                                                wall_s=time.monotonic() - t0)
+                                row = score_row(
+                                    task,
+                                    res,
+                                    method=method,
+                                    run=run,
+                                    epoch=epoch,
+                                    suite=suite,
+                                    metric=opts.metric,
+                                    wall_s=time.monotonic() - t0,
+                                )
                                 with lock:
                                     sink.write(msgspec.json.encode(row) + b"\n")
                                     sink.flush()
@@ -349,9 +436,13 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
                             if pending:
                                 with ThreadPoolExecutor(max_workers=max(1, opts.workers)) as ex:
                                     list(ex.map(one, pending))
-                            lib = {"method": method, "run": run, "epoch": epoch,
-                                   **_library_version(node)}
-                            # APIs learned in this deployment (a resumed one counts from its restart).
+                            lib = {
+                                "method": method,
+                                "run": run,
+                                "epoch": epoch,
+                                **_library_version(node),
+                            }
+                            # APIs learned in this deployment (a resumed one counts from restart).
                             lib["new"] = [a for a in lib.get("apis", []) if a not in seeded]
                             _log_library(out, libraries, lib)
                     finally:
@@ -361,24 +452,27 @@ def run_bench(opts: BenchOptions, *, console: Any = None, progress: bool = True,
     keys = {(t.index) for t in tasks}
     selected = [r for r in rows if r.index in keys and r.method in opts.methods]
     figures = summary_table(selected)
-    figures.update({
-        "file": str(Path(opts.file).resolve()),
-        "digest": suite.digest,
-        "scene": suite.scene,
-        "tasks": len(tasks),
-        "episodes": len(selected),
-        "options": asdict(opts),
-        "reground_fidelity": suite.fidelity,
-        "reground_failures": [t.index for t in suite.tasks if t.goal is None],
-        "wall_time_s": time.monotonic() - t_start,
-        "reground_wall_s": reground_s,
-        "deployment_wall_s": walls,
-        "library": libraries,
-        "mcap": sorted(str(p.relative_to(out)) for p in out.glob("*/run*/*.mcap")),
-    })
+    figures.update(
+        {
+            "file": str(Path(opts.file).resolve()),
+            "digest": suite.digest,
+            "scene": suite.scene,
+            "tasks": len(tasks),
+            "episodes": len(selected),
+            "options": asdict(opts),
+            "reground_fidelity": suite.fidelity,
+            "reground_failures": [t.index for t in suite.tasks if t.goal is None],
+            "wall_time_s": time.monotonic() - t_start,
+            "reground_wall_s": reground_s,
+            "deployment_wall_s": walls,
+            "library": libraries,
+            "mcap": sorted(str(p.relative_to(out)) for p in out.glob("*/run*/*.mcap")),
+        }
+    )
     if selected:
-        figures["headline"] = msgspec.to_builtins(summarize(
-            [r for r in selected if r.epoch == max(x.epoch for x in selected)]))
+        figures["headline"] = msgspec.to_builtins(
+            summarize([r for r in selected if r.epoch == max(x.epoch for x in selected)])
+        )
     (out / "results.json").write_text(json.dumps(figures, indent=1), encoding="utf-8")
     write_report(out, figures, selected)
     return figures

@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-
 from triplebus.bench.levels import complexity
 from triplebus.schemas import Goal, WorldState
 
@@ -85,9 +84,15 @@ def _goal_dict(g: Goal | None) -> dict[str, Any] | None:
     return None if g is None else msgspec.to_builtins(g)
 
 
-def load_suite(path: str | Path, *, cache_dir: str | Path, workers: int = 2,
-               scene: str | None = None, only: Sequence[int] | None = None,
-               on_progress: Callable[[int, int], None] | None = None) -> Suite:
+def load_suite(
+    path: str | Path,
+    *,
+    cache_dir: str | Path,
+    workers: int = 2,
+    scene: str | None = None,
+    only: Sequence[int] | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> Suite:
     """Load a task file and its re-grounded goals (computing and caching what is missing).
 
     Args:
@@ -110,8 +115,12 @@ def load_suite(path: str | Path, *, cache_dir: str | Path, workers: int = 2,
     cache = Path(cache_dir) / f"regrounded-{digest[:16]}.json"
     ldip = load_ldip(path, spec)
     data = _read_cache(cache, digest, scene, len(ldip)) or {
-        "version": _CACHE_VERSION, "digest": digest, "scene": scene, "initial": None,
-        "goals": [None] * len(ldip), "reground_wall_s": 0.0,
+        "version": _CACHE_VERSION,
+        "digest": digest,
+        "scene": scene,
+        "initial": None,
+        "goals": [None] * len(ldip),
+        "reground_wall_s": 0.0,
     }
     want = range(len(ldip)) if only is None else sorted(set(only))
     missing = [i for i in want if data["goals"][i] is None]
@@ -129,18 +138,32 @@ def load_suite(path: str | Path, *, cache_dir: str | Path, workers: int = 2,
         c = complexity(t.instruction, t.code)
         g = data["goals"][t.index] or {}
         fam = raw[t.index].get("family")
-        tasks.append(BenchTask(
-            index=t.index, instruction=t.instruction, code=t.code,
-            # A generated suite knows each task's family; a published file is classified.
-            family=fam if isinstance(fam, str) and fam else t.family,
-            level=c.level, implicit=c.implicit, api_calls=c.api_calls, published=t.goal,
-            goal=msgspec.convert(g["goal"], Goal) if g.get("goal") else None,
-            reground_error=g.get("error", ""),
-        ))
+        tasks.append(
+            BenchTask(
+                index=t.index,
+                instruction=t.instruction,
+                code=t.code,
+                # A generated suite knows each task's family; a published file is classified.
+                family=fam if isinstance(fam, str) and fam else t.family,
+                level=c.level,
+                implicit=c.implicit,
+                api_calls=c.api_calls,
+                published=t.goal,
+                goal=msgspec.convert(g["goal"], Goal) if g.get("goal") else None,
+                reground_error=g.get("error", ""),
+            )
+        )
     initial = msgspec.convert(data["initial"], WorldState) if data.get("initial") else None
     seeds = sorted({int(t["layout_seed"]) for t in raw if t.get("layout_seed") is not None})
-    return Suite(path=str(path), digest=digest, scene=scene, tasks=tasks, initial=initial,
-                 fidelity=data.get("fidelity", {}), layout_seeds=seeds)
+    return Suite(
+        path=str(path),
+        digest=digest,
+        scene=scene,
+        tasks=tasks,
+        initial=initial,
+        fidelity=data.get("fidelity", {}),
+        layout_seeds=seeds,
+    )
 
 
 def _read_cache(cache: Path, digest: str, scene: str, n: int) -> dict[str, Any] | None:
@@ -150,8 +173,12 @@ def _read_cache(cache: Path, digest: str, scene: str, n: int) -> dict[str, Any] 
         data: dict[str, Any] = json.loads(cache.read_text(encoding="utf-8"))
     except json.JSONDecodeError:
         return None
-    ok = (data.get("version") == _CACHE_VERSION and data.get("digest") == digest
-          and data.get("scene") == scene and len(data.get("goals", [])) == n)
+    ok = (
+        data.get("version") == _CACHE_VERSION
+        and data.get("digest") == digest
+        and data.get("scene") == scene
+        and len(data.get("goals", [])) == n
+    )
     return data if ok else None
 
 
@@ -166,8 +193,14 @@ def _fidelity(goals: list[dict[str, Any] | None]) -> dict[str, Any]:
     }
 
 
-def _reground(ldip: Sequence[Any], indices: Sequence[int], scene: str, workers: int,
-              data: dict[str, Any], on_progress: Callable[[int, int], None] | None) -> None:
+def _reground(
+    ldip: Sequence[Any],
+    indices: Sequence[int],
+    scene: str,
+    workers: int,
+    data: dict[str, Any],
+    on_progress: Callable[[int, int], None] | None,
+) -> None:
     """Execute the reference codes of `indices` from a reset scene each (as
     `triplebus.services.sim.reground` does) and store the reached goals in `data`."""
     from triplebus.services.sim import SandboxPool
@@ -190,7 +223,7 @@ def _reground(ldip: Sequence[Any], indices: Sequence[int], scene: str, workers: 
             st = out.final_state
             goal = goal_from_state(st, blocks) if (out.ok and st is not None) else None
             pub = None
-            if goal is not None and task.goal is not None:
+            if goal is not None and st is not None and task.goal is not None:
                 pub = state_error(goal_from_state(st, task.goal.objects), task.goal, norm="l1")
             data["goals"][i] = {
                 "goal": _goal_dict(goal),
