@@ -82,12 +82,15 @@ class Proc:
     def stop(self) -> int:
         """Close stdin (the child's stop signal), wait bounded, kill if needed, close pipes."""
         if self.popen.poll() is None:
-            try:
-                assert self.popen.stdin is not None
-                self.popen.stdin.close()
-                self.popen.wait(10)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
+            assert self.popen.stdin is not None
+            self.popen.stdin.close()
+            # Not every child reads stdin (the router does not): then SIGTERM, then SIGKILL.
+            for step in (self.popen.terminate, self.popen.kill):
+                try:
+                    self.popen.wait(3)
+                    break
+                except subprocess.TimeoutExpired:
+                    step()
         code = self.popen.wait(10)
         for t in self._readers:
             t.join(5)
