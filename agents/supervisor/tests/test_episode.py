@@ -24,7 +24,7 @@ from triplebus.schemas import (
     ModelConfig,
     ObjectObservation,
     ObjectPose,
-    ObserveRequest,
+    ResetRequest,
     RetrieveRequest,
     RetrieveResult,
     SceneObservation,
@@ -77,7 +77,7 @@ def _pipeline(net: FakeNetwork, backend: Scripted, *, sim_error: bool = False) -
     sim = net.node("sim", "w1")
 
     def sim_handle(req: Message) -> Message:
-        if isinstance(req, ObserveRequest):
+        if isinstance(req, ResetRequest):
             return SceneObservation(header=sim.header(parent=req), scene=req.scene, objects=[
                 ObjectObservation(name="red_block", color="red", shape="square", position=(0.5, 0.2, 0.44))])
         assert isinstance(req, ExecuteRequest)

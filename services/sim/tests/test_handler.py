@@ -92,3 +92,15 @@ def test_config_forbids_unknown_fields(tmp_path) -> None:  # type: ignore[no-unt
 
     with pytest.raises(ConfigError, match="memroy_mb"):
         load_config(SimConfig, bad)
+
+
+def test_render_of_a_named_scene_shows_its_initial_state(sandbox: Sandbox) -> None:
+    h = _handler(sandbox)
+    fresh = h.handle(RenderRequest(header=_hdr(), width=64, height=48, scene="observable"))
+    moved = h.handle(ExecuteRequest(header=_hdr(), code="pri.grab('red_block')"))
+    assert isinstance(moved, ExecuteResult) and moved.ok
+    after = h.handle(RenderRequest(header=_hdr(), width=64, height=48))  # current: block lifted
+    again = h.handle(RenderRequest(header=_hdr(), width=64, height=48, scene="observable"))
+    assert isinstance(fresh, CameraFrame) and isinstance(after, CameraFrame) and isinstance(again, CameraFrame)
+    assert fresh.depth == again.depth  # a reset renders the same initial scene
+    assert fresh.depth != after.depth

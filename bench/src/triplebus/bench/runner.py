@@ -68,14 +68,14 @@ class BenchOptions:
 def library_sets(mode: str) -> dict[str, list[str]]:
     """Config overrides (`--set`) per role for a library mode.
 
-    ``none`` turns the Summary stage off; ``append`` raises the library's delete threshold to
-    a cosine similarity of 1.0 (nothing is *more* similar, short of float rounding on an
-    identical description); ``append-delete`` keeps the library's configured threshold.
+    ``none`` turns the Summary stage off; ``append`` has the supervisor append learned
+    demonstrations without deleting similar ones; ``append-delete`` deletes those more similar
+    than the library's threshold (the paper's mode).
     """
     if mode == "none":
         return {"supervisor": ["learn=false"]}
     if mode == "append":
-        return {"library": ["threshold=1.0"]}
+        return {"supervisor": ["delete_similar=false"]}
     if mode == "append-delete":
         return {}
     raise ValueError(f"library mode {mode!r}: expected one of {LIBRARY_MODES}")
@@ -335,11 +335,6 @@ def run_bench(
         suite = load_suite(
             opts.file, cache_dir=out, workers=max(1, min(opts.workers, 4)), only=order
         )
-    if suite.layout_seeds:
-        console.print(
-            f"[yellow]warning:[/] the file asks for layout seed(s) {suite.layout_seeds}; "
-            "episodes run the published layout (TaskSubmission has no layout field)"
-        )
     reground_s = time.monotonic() - t_start
     tasks = _order(suite, opts)
     jsonl = out / "results.jsonl"
@@ -412,6 +407,7 @@ def run_bench(
                                         method=method,
                                         perception=opts.perception,
                                         scene=suite.scene,
+                                        layout_seed=task.layout_seed,
                                     )
                                 except TriplebusError:
                                     res = None

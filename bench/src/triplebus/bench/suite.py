@@ -47,6 +47,7 @@ class BenchTask:
     published: Goal | None
     goal: Goal | None = None  # re-grounded by our simulator
     reground_error: str = ""
+    layout_seed: int | None = None
 
 
 @dataclass
@@ -151,6 +152,7 @@ def load_suite(
                 published=t.goal,
                 goal=msgspec.convert(g["goal"], Goal) if g.get("goal") else None,
                 reground_error=g.get("error", ""),
+                layout_seed=t.layout_seed,
             )
         )
     initial = msgspec.convert(data["initial"], WorldState) if data.get("initial") else None
@@ -219,7 +221,7 @@ def _reground(
         def run(i: int) -> None:
             nonlocal done
             task = ldip[i]
-            out = pool.execute(task.code, scene=scene, timeout_s=60.0)
+            out = pool.execute(task.code, scene=scene, layout_seed=task.layout_seed, timeout_s=60.0)
             st = out.final_state
             goal = goal_from_state(st, blocks) if (out.ok and st is not None) else None
             pub = None

@@ -199,6 +199,7 @@ class TaskSubmission(Message, frozen=True, kw_only=True):
     learn: bool = True
     suite: str = ""
     timeout_s: float = 120.0
+    layout_seed: int | None = None
 
 
 class EpisodeResult(Message, frozen=True, kw_only=True):
@@ -282,6 +283,7 @@ class SolveRequest(Message, frozen=True, kw_only=True):
     attempt: int = 1
     previous_code: str = ""
     feedback: str = ""
+    prompt_version: str = ""  # "" = the solver's configured prompt version
 
 
 class SolveResult(Message, frozen=True, kw_only=True):
@@ -328,10 +330,13 @@ class ObserveRequest(Message, frozen=True, kw_only=True):
 
 
 class RenderRequest(Message, frozen=True, kw_only=True):
-    """Ask the sim for an RGB-D frame of the current scene."""
+    """Ask the sim for an RGB-D frame: of a freshly reset `scene` (with `layout_seed`) when
+    one is named, else of the worker's current scene."""
 
     width: int = 640
     height: int = 480
+    scene: str = ""
+    layout_seed: int | None = None
 
 
 class PerceiveRequest(Message, frozen=True, kw_only=True):

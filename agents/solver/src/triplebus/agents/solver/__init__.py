@@ -42,8 +42,9 @@ class Solver:
     def handle(self, req: SolveRequest) -> SolveResult:
         api_names = {a.name for a in BUILTIN_APIS} | {a.name for a in req.apis}
         current = req
+        version = req.prompt_version or self.prompt_version  # a method may pick its prompt
         for attempt in range(self.check_attempts):
-            reply = self.client.ask(current, version=self.prompt_version)
+            reply = self.client.ask(current, version=version)
             answer = parse_solver(reply.text)
             violations = check_code(answer.code, api_names=api_names)
             if not violations or attempt == self.check_attempts - 1:

@@ -30,9 +30,9 @@ from triplebus.schemas import (
     LibraryUpdate,
     LLMExchange,
     Message,
-    ObserveRequest,
     PerceiveRequest,
     RenderRequest,
+    ResetRequest,
     RetrieveRequest,
     RetrieveResult,
     SceneObservation,
@@ -115,6 +115,8 @@ class SupervisorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
         reproduce_eps: how close re-execution of a proposed skill must land to the
             original final state (same metric).
         failover: other instances tried when the asked one dies or drains.
+        delete_similar: a learned demonstration replaces the library's demonstrations more
+            similar than its threshold (the paper's append + delete); false: append only.
     """
 
     node: NodeConfig = msgspec.field(default_factory=lambda: NodeConfig(role="supervisor"))
@@ -129,6 +131,7 @@ class SupervisorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     critic: bool = False
     reproduce_eps: float = 0.05
     failover: int = 2
+    delete_similar: bool = True
     timeouts: StageTimeouts = msgspec.field(default_factory=StageTimeouts)
 
 
@@ -178,14 +181,16 @@ class Supervisor:
             with self._llm_lock:
                 self._llm_latency[ex.header.episode_id] += ex.latency_s
 
-    def _ask(self, ep: _Episode, stage: str, role: str, msg: Message, timeout: float) -> Message:
+    def _ask(self, ep: _Episode, stage: str, role: str, msg: Message, timeout: float,
+             instance: str | None = None) -> Message:
         """One stage request, timed, bounded by the episode's remaining time."""
         left = ep.left()
         if left <= 0:
             raise _Abort("timeout", f"episode exceeded {ep.sub.timeout_s} s before {stage}")
         t0 = time.monotonic()
         try:
-            reply = self.bus.request(role, msg, timeout=min(timeout, left), failover=self.cfg.failover)
+            reply = self.bus.request(role, msg, timeout=min(timeout, left), instance=instance,
+                                     failover=self.cfg.failover)
         except RequestError as exc:
             raise _Abort("timeout" if "no reply" in str(exc) else "error", f"{stage}: {exc}") from exc
         finally:
@@ -243,15 +248,22 @@ class Supervisor:
         return result
 
     def _observe(self, ep: _Episode) -> SceneObservation:
+        """The scene as it is before the policy runs: a sim worker resets it (every execution
+        starts from a reset too), then either reports ground truth or renders it for
+        perception."""
         sub, t = ep.sub, self.cfg.timeouts
         if sub.perception or self.cfg.perception:
-            frame = self._ask(ep, "observe", "sim", RenderRequest(header=self._h(ep)), t.observe)
+            frame = self._ask(ep, "observe", "sim",
+                              RenderRequest(header=self._h(ep), scene=sub.scene,
+                                            layout_seed=sub.layout_seed), t.observe)
             if not isinstance(frame, CameraFrame):
                 raise _Abort("error", f"sim answered {type(frame).__name__} to RenderRequest")
             obs = self._ask(ep, "perceive", "perception",
                             PerceiveRequest(header=self._h(ep), frame=frame, scene=sub.scene), t.perceive)
         else:
-            obs = self._ask(ep, "observe", "sim", ObserveRequest(header=self._h(ep), scene=sub.scene), t.observe)
+            obs = self._ask(ep, "observe", "sim",
+                            ResetRequest(header=self._h(ep), scene=sub.scene, layout_seed=sub.layout_seed),
+                            t.observe)
         if not isinstance(obs, SceneObservation):
             raise _Abort("error", f"expected a SceneObservation, got {type(obs).__name__}")
         return obs
@@ -283,14 +295,16 @@ class Supervisor:
             ep.attempts = attempt
             req = SolveRequest(header=self._h(ep), instruction=ep.sub.instruction, tasks=ep.tasks,
                                scene=scene, demos=demos, apis=apis, attempt=attempt,
-                               previous_code=previous, feedback=feedback)
+                               previous_code=previous, feedback=feedback,
+                               prompt_version=method.solver_prompt)
             sol = self._ask(ep, "solve", "solver", req, t.solve)
             assert isinstance(sol, SolveResult)
             ep.models["solver"] = sol.model
             ep.code = sol.code
             exe = self._ask(ep, "execute", "sim",
                             ExecuteRequest(header=self._h(ep), code=sol.code, scene=ep.sub.scene,
-                                           apis=apis, timeout_s=t.execute), t.execute + 10)
+                                           apis=apis, layout_seed=ep.sub.layout_seed,
+                                           timeout_s=t.execute), t.execute + 10)
             assert isinstance(exe, ExecuteResult)
             ep.exe = exe
             ep.stages["sim_policy"] += exe.wall_time_s  # the policy itself, inside "execute"
@@ -340,7 +354,8 @@ class Supervisor:
             return
         try:
             upd = self._ask(ep, "learn", "library",
-                            LibraryAppend(header=self._h(ep), api=prop.api, demo=prop.demo), t.learn)
+                            LibraryAppend(header=self._h(ep), api=prop.api, demo=prop.demo,
+                                          delete_similar=self.cfg.delete_similar), t.learn)
         except _Abort as exc:
             log.warning("library refused the skill: %s", exc.error)
             return
@@ -385,7 +400,8 @@ class Supervisor:
                     reasons: list[str]) -> bool:
         try:
             res = self._ask(ep, "verify", "sim",
-                            ExecuteRequest(header=self._h(ep), code=code, scene=ep.sub.scene, apis=apis),
+                            ExecuteRequest(header=self._h(ep), code=code, scene=ep.sub.scene, apis=apis,
+                                           layout_seed=ep.sub.layout_seed),
                             self.cfg.timeouts.execute)
         except _Abort as exc:
             reasons.append(f"re-execution: {exc.error}")

@@ -103,7 +103,10 @@ class SimHandler:
                     return self._observe(req, scene)
                 case ObserveRequest(scene=scene):
                     return self._observe(req, scene)
-                case RenderRequest(width=w, height=h):
+                case RenderRequest(width=w, height=h, scene=scene, layout_seed=seed):
+                    if scene:  # the frame must show that scene's initial state
+                        self.sandbox.reset(scene, seed)
+                        self._scene = scene
                     return self._render(req, w, h)
         except TriplebusError as exc:
             return RpcError(

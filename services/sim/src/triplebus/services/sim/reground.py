@@ -57,6 +57,9 @@ class LdipTask:
     code: str
     goal: Goal | None
     family: str
+    # Generated suites may place objects with a randomized layout (`triplebus bench generate
+    # --layout-seed`); published files have none and use the scene file's layout.
+    layout_seed: int | None = None
 
 
 def load_ldip(path: str | Path, scene: SceneSpec | None = None) -> list[LdipTask]:
@@ -74,6 +77,7 @@ def load_ldip(path: str | Path, scene: SceneSpec | None = None) -> list[LdipTask
                 code=strip_fence(t.get("code", "")),
                 goal=goal,
                 family=classify_family(t["instruction"]),
+                layout_seed=t.get("layout_seed"),
             )
         )
     return tasks
@@ -235,7 +239,8 @@ def reground(
 
         def run(task: LdipTask) -> TaskRun:
             with box_pool.acquire() as box:
-                outcome = box.execute(task.code, scene=scene, timeout_s=timeout_s)
+                outcome = box.execute(task.code, scene=scene, layout_seed=task.layout_seed,
+                                      timeout_s=timeout_s)
                 chained = None
                 if task.index in chain and task.index > 0:
                     chained = _run_chained(box, tasks[task.index - 1], task, scene, timeout_s)
