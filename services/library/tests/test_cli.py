@@ -27,13 +27,13 @@ def test_list_search_show_history_reset(tmp_path: Path) -> None:
     assert search.stdout.split()[1] == "seed-stack-on-block"
     listed = _cli(tmp_path, "list")
     assert listed.returncode == 0 and "seed-put-in-mug" in listed.stdout
-    assert "34 demonstrations, 9 APIs, version 1" in listed.stdout
+    assert "34 demonstrations, 8 APIs, version 1" in listed.stdout
     show = _cli(tmp_path, "show", "seed-put-in-mug")
     assert "pri.grab('blue_block')" in show.stdout
     api = _cli(tmp_path, "show", "api:get_obj_mass")
     assert api.returncode == 0 and "built-in" in api.stdout
     reset = _cli(tmp_path, "reset", "--no-seed")
-    assert reset.returncode == 0 and "reset to version 2: 0 demonstrations, 9 APIs" in reset.stdout
+    assert reset.returncode == 0 and "reset to version 2: 0 demonstrations, 8 APIs" in reset.stdout
     history = _cli(tmp_path, "history")
     assert history.stdout.splitlines()[0].startswith("v2")
     missing = _cli(tmp_path, "show", "seed-put-in-mug")

@@ -82,8 +82,8 @@ def test_version(hash_lib: Library) -> None:
     h = LibraryHandler(hash_lib)
     rep = h.handle(LibraryVersionRequest(header=h.header()))
     assert isinstance(rep, LibraryVersion)
-    assert (rep.version, rep.n_demos, rep.n_apis) == (1, len(hash_lib.demos()), 9)
-    assert "move_gripper_orientation" in rep.apis
+    assert (rep.version, rep.n_demos, rep.n_apis) == (1, len(hash_lib.demos()), 8)
+    assert "get_obj_mass" in rep.apis and "move_gripper_orientation" not in rep.apis
 
 
 def test_wrong_request_type(hash_lib: Library) -> None:

@@ -5,9 +5,11 @@ from __future__ import annotations
 from triplebus.runtime import codecheck
 from triplebus.services.library import SEED_FAMILIES, check_demo_code, load_seed
 
+# LDIP's primitives. The encapsulated APIs (move_gripper_orientation, stack_object_on_object,
+# pick_and_place_next_to) are not seeded: the Summary stage has to learn them.
 BUILTINS = {
     "gripper_ctrl", "move", "get_current_pose", "get_obj_pose", "reset_robot", "grab",
-    "get_obj_mass", "say", "move_gripper_orientation",
+    "get_obj_mass", "say",
 }  # fmt: skip
 
 

@@ -82,7 +82,7 @@ def test_requests_and_updates_over_zenoh(
             pytest.fail(f"triplebus-library exited {proc.returncode}; see its log in {log_path}")
         assert peers == ["lib-1"]
         ver = node.request("library", LibraryVersionRequest(header=node.header()), timeout=10.0)
-        assert isinstance(ver, LibraryVersion) and ver.version == 1 and ver.n_apis == 9
+        assert isinstance(ver, LibraryVersion) and ver.version == 1 and ver.n_apis == 8
         rep = node.request(
             "library", RetrieveRequest(header=node.header(), queries=["open the gripper"], k=1),
             timeout=10.0,

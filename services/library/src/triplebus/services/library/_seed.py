@@ -59,9 +59,9 @@ def _runtime_docs() -> dict[str, ApiDef]:
 def load_seed() -> Seed:
     """Parse the packaged seed; each demonstration's `apis` is derived from its code.
 
-    The built-in API *names* come from the seed file (they include `move_gripper_orientation`,
-    which the simulator implements); signatures and docs come from the runtime's prompt docs
-    where those define the name.
+    The built-in API *names* come from the seed file: LDIP's primitives only, so the
+    encapsulated ones (`move_gripper_orientation`, ...) stay learnable by the Summary stage;
+    signatures and docs come from the runtime's prompt docs where those define the name.
     """
     raw = _read()
     docs = _runtime_docs()
