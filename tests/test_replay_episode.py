@@ -1,0 +1,68 @@
+"""A recorded episode re-runs offline from its own log and produces the same messages.
+
+Run 1: the full pipeline with the `rules` backend, recorded to MCAP. Run 2: a fresh
+deployment whose three LLM roles use the `replay` backend on run 1's log. Every topic's
+payload sequence must match, ids and times excluded, and the labels that name which backend
+answered (they are meant to differ: `rules:rules-v1` vs `replay:rules-v1`).
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+
+from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
+from triplebus.cli._run import submit
+from triplebus.services.recorder import DEFAULT_IGNORE, compare_payloads, read_messages
+
+pytestmark = pytest.mark.slow
+
+INSTRUCTIONS = [
+    "Stack the banana-colored block on the night-colored mug.",
+    "Put the sky colored block on top of the grass colored block.",
+]
+ROLES = ("recorder", "sim", "library", "simplifier", "solver", "summarizer", "supervisor")
+
+
+def _run(run_dir: Path, sets: dict[str, list[str]]) -> Path:
+    cfg = DeploymentConfig(ns="rp", hub=free_hub(), run_dir=str(run_dir),
+                           processes=[ProcSpec(role=r) for r in ROLES])
+    dep = Deployment(cfg, sets)
+    with dep.controller() as node:
+        dep.start()
+        try:
+            dep.wait_ready(node)
+            for i, text in enumerate(INSTRUCTIONS):
+                res = submit(node, text, task_id=f"task-{i}", timeout=120)
+                assert res.outcome == "executed", res
+        finally:
+            dep.stop()
+    (mcap,) = sorted(run_dir.glob("*.mcap"))
+    return mcap
+
+
+def _by_topic(mcap: Path) -> dict[str, list[object]]:
+    out: dict[str, list[object]] = defaultdict(list)
+    for key, _, msg in read_messages(mcap):
+        if "/status/" in key or key.startswith("_recorder/") or "/cli/" in key:
+            continue
+        out[key].append(msg)
+    return out
+
+
+def test_recorded_episodes_replay_offline_to_the_same_messages(tmp_path: Path) -> None:
+    first = _run(tmp_path / "live", {})
+    replay = ["model.backend=replay", f"model.replay_file={first}", "model.model=replay"]
+    second = _run(tmp_path / "replayed", {r: replay for r in ("simplifier", "solver", "summarizer")})
+    a, b = _by_topic(first), _by_topic(second)
+    assert set(a) == set(b)
+    assert any("/llm/solver/" in k for k in a) and any("/rpc/sim/" in k for k in a)
+    backends = {m.backend for k, msgs in b.items() if "/llm/" in k for m in msgs}  # type: ignore[attr-defined]
+    assert backends == {"replay"}, backends  # no model and no rules planner answered run 2
+    ignore = DEFAULT_IGNORE | {"model", "models", "backend"}
+    for key in sorted(a):
+        cmp = compare_payloads(a[key], b[key], ignore=ignore)
+        assert cmp.equal, (key, cmp.differences[:5])
+        assert cmp.compared == len(a[key]) > 0
