@@ -338,6 +338,8 @@ DEFAULT_IGNORE: frozenset[str] = frozenset(
         "sender",
         "sent_ns",
         "seq",
+        # payload fields that hold another message's id
+        "proposal_id",
         # wall-clock measurements and instance names inside payloads
         "latency_s",
         "wall_time_s",
