@@ -46,7 +46,9 @@ def _run(run_dir: Path, sets: dict[str, list[str]]) -> Path:
 def _by_topic(mcap: Path) -> dict[str, list[object]]:
     out: dict[str, list[object]] = defaultdict(list)
     for key, _, msg in read_messages(mcap):
-        if "/status/" in key or key.startswith("_recorder/") or "/cli/" in key:
+        # Episode traffic only: start-up announcements (a LibraryVersion, heartbeats) race
+        # the recorder's own start and are not part of an episode.
+        if key.startswith("_recorder/") or not msg.header.episode_id:  # type: ignore[attr-defined]
             continue
         out[key].append(msg)
     return out
