@@ -175,3 +175,27 @@ def test_solver_killed_mid_episode_is_replaced(tmp_path: Path, scripted_model: s
     res = box[0]
     assert res.outcome == "executed", res
     assert res.models["solver"] == "rules:rules-v1"
+
+
+def test_episode_on_the_perceived_scene(tmp_path: Path) -> None:
+    procs = [ProcSpec(role=r) for r in (*ROLES, "perception")]
+    dep = _deploy(tmp_path, "perc", {"supervisor": ["learn=false"]}, procs)
+    with dep.controller() as node:
+        dep.start()
+        try:
+            dep.wait_ready(node)
+            reference = (
+                "pri.grab('red_block')\n"
+                "pos, quat = pri.get_obj_pose('blue_block')\n"
+                "pri.move(pos + np.array([0, 0, 0.1]), quat)\n"
+                "pri.gripper_ctrl('open')\n"
+                "pri.reset_robot()\n"
+            )
+            goal = _ground(node, reference)
+            res = submit(node, "Put the blood colored cube on the sky colored block.", goal=goal,
+                         perception=True, timeout=120)
+        finally:
+            dep.stop()
+    assert res.outcome == "success", (res.error, res.tasks, res.code)
+    assert "perceive" in res.stage_latency_s  # the scene came from the camera, not ground truth
+    assert res.tasks == ["stack red_block on blue_block"]
