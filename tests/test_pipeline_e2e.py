@@ -21,7 +21,7 @@ import pytest
 from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 from triplebus.cli._run import submit
 from triplebus.runtime import Node
-from triplebus.runtime.scoring import to_goal
+from triplebus.runtime.scoring import goal_from_state
 from triplebus.schemas import ExecuteRequest, ExecuteResult, Goal, LibraryVersion, topics
 
 pytestmark = pytest.mark.slow
@@ -42,7 +42,7 @@ def _ground(node: Node, code: str) -> Goal:
     rep = node.request("sim", ExecuteRequest(header=node.header(), code=code), timeout=120)
     assert isinstance(rep, ExecuteResult) and rep.ok and rep.final_state is not None, rep
     blocks = [n for n in rep.final_state.objects if n.endswith("_block")]
-    return to_goal(rep.final_state, blocks)
+    return goal_from_state(rep.final_state, blocks)
 
 
 @pytest.fixture

@@ -14,7 +14,8 @@ from triplebus.bench.generate import FAMILIES, HELD_OUT, TRAIN, generate_suite, 
 from triplebus.bench.suite import detect_scene
 from triplebus.services.sim import Sandbox
 from triplebus.services.sim.reground import strip_fence
-from triplebus.services.sim.scoring import parse_goal, state_error
+from triplebus.runtime.scoring import state_error
+from triplebus.services.sim.scoring import parse_goal
 
 
 @pytest.fixture(scope="module")

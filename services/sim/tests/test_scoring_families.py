@@ -9,14 +9,8 @@ import pytest
 from triplebus.schemas import Goal, ObjectPose, WorldState
 from triplebus.services.sim import load_scene
 from triplebus.services.sim.families import FAMILIES, classify_family
-from triplebus.services.sim.scoring import (
-    TaskScore,
-    aggregate,
-    goal_from_state,
-    is_success,
-    parse_goal,
-    state_error,
-)
+from triplebus.runtime.scoring import aggregate, goal_from_state, is_success, state_error
+from triplebus.services.sim.scoring import parse_goal
 
 GOAL_POS = json.dumps(
     {
@@ -75,11 +69,11 @@ def test_goal_from_state_keeps_scored_objects() -> None:
 
 
 def test_aggregate_sr_err_esr() -> None:
-    scores = [TaskScore(True, 0.01), TaskScore(True, 0.2), TaskScore(False, 0.03)]
-    s = aggregate([*scores, TaskScore(False, None)])
-    assert (s.n, s.n_executed, s.n_success) == (4, 2, 2)
-    assert s.sr == 0.5 and s.esr == 0.5
-    assert s.err == pytest.approx((0.01 + 0.2 + 0.03) / 3)
+    # (executed, error, success): a task that did not execute keeps the error it was given.
+    s = aggregate([(True, 0.01, True), (True, 0.2, False), (False, 0.03, False), (True, 0.02, True)])
+    assert (s.tasks, s.executed, s.successes) == (4, 3, 2)
+    assert s.sr == 0.5 and s.esr == pytest.approx(2 / 3)
+    assert s.err == pytest.approx((0.01 + 0.2 + 0.03 + 0.02) / 4)
 
 
 @pytest.mark.parametrize(

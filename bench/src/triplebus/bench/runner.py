@@ -109,7 +109,7 @@ def score_row(
     wall_s: float = 0.0,
 ) -> Row:
     """A `Row` from an `EpisodeResult` (or None when the bus gave no result)."""
-    from triplebus.runtime.scoring import SUCCESS_THRESHOLD, score
+    from triplebus.runtime.scoring import SUCCESS_THRESHOLD, state_error
 
     executed = bool(res is not None and res.executed_ok)
     state = (res.final_state if res is not None else None) or suite.initial
@@ -118,8 +118,8 @@ def score_row(
         if goal is None or state is None:
             return None
         try:
-            return score(state, goal, metric)
-        except KeyError:
+            return state_error(state, goal, norm=metric)
+        except ValueError:  # the state lacks a scored object
             return None
 
     err, err_pub = err_of(task.goal), err_of(task.published)

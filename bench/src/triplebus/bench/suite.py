@@ -207,7 +207,7 @@ def _reground(
     `triplebus.services.sim.reground` does) and store the reached goals in `data`."""
     from triplebus.services.sim import SandboxPool
     from triplebus.services.sim._scene import load_scene
-    from triplebus.services.sim.scoring import goal_from_state, state_error
+    from triplebus.runtime.scoring import goal_from_state, state_error
 
     blocks = [o.name for o in load_scene(scene).blocks]
     lock = threading.Lock()

@@ -17,7 +17,7 @@ import msgspec
 from triplebus.runtime import Bus, NodeConfig, RequestError, TriplebusError
 from triplebus.runtime.codecheck import check_api_source, check_code
 from triplebus.runtime.llm import BUILTIN_APIS
-from triplebus.runtime.scoring import score, to_goal
+from triplebus.runtime.scoring import goal_from_state, state_error
 from triplebus.schemas import (
     ApiDef,
     CameraFrame,
@@ -323,9 +323,9 @@ class Supervisor:
         if goal is None or exe.final_state is None:
             return ("cannot" if exe.said and not _moved(exe) else "executed"), "", None, None
         try:
-            sc = score(exe.final_state, goal, "l1")
-            sc2 = score(exe.final_state, goal, "l2")
-        except KeyError as exc:
+            sc = state_error(exe.final_state, goal, norm="l1")
+            sc2 = state_error(exe.final_state, goal, norm="l2")
+        except ValueError as exc:
             return "error", f"scoring: {exc}", None, None
         main = sc if self.cfg.metric == "l1" else sc2
         return ("success" if main < self.cfg.success_eps else "failure"), "", sc, sc2
@@ -411,7 +411,7 @@ class Supervisor:
             reasons.append(f"re-execution failed: {res.error_kind}: {res.error_message}")
             return False
         blocks = [n for n in original.objects if not n.endswith("_mug")]
-        err = score(res.final_state, to_goal(original, blocks), self.cfg.metric)
+        err = state_error(res.final_state, goal_from_state(original, blocks), norm=self.cfg.metric)
         if err >= self.cfg.reproduce_eps:
             reasons.append(f"re-execution lands {err:.3f} from the original final state")
             return False

@@ -20,7 +20,8 @@ from triplebus.schemas import Goal, WorldState
 from triplebus.services.sim._executor import Outcome, Sandbox, SandboxPool
 from triplebus.services.sim._scene import SceneSpec, load_scene
 from triplebus.services.sim.families import FAMILIES, classify_family
-from triplebus.services.sim.scoring import goal_from_state, is_success, parse_goal, state_error
+from triplebus.runtime.scoring import goal_from_state, is_success, state_error
+from triplebus.services.sim.scoring import parse_goal
 
 __all__ = [
     "LDIP1_ARM_DEPENDENT",
