@@ -17,7 +17,6 @@ from triplebus.services.perception import (
     annotate,
     camera_frame,
     perceive,
-    raw_image_json,
     wrap_angle,
 )
 
@@ -109,9 +108,6 @@ def test_handler_over_the_fake_bus_and_foxglove_image(
     )
     assert isinstance(reply, SceneObservation) and reply.source == "perception"
     assert reply.frame_id == "table_cam" and len(reply.objects) == 6
-    img = raw_image_json(frame)
-    assert img["timestamp"] == {"sec": 1, "nsec": 500_000_000}
-    assert (img["width"], img["height"], img["encoding"], img["step"]) == (320, 240, "rgb8", 960)
     out = tmp_path / "annotated.png"
     assert cv2.imwrite(str(out), annotate(rgb, perceive(rgb, depth, cam), cam))
     assert cv2.imread(str(out)).shape == (240, 320, 3)

@@ -43,7 +43,8 @@ def test_inspect_builds_the_episode_timeline(tmp_path: Path) -> None:
     path = tmp_path / "ep.mcap"
     write_episode_log(path)
     s = inspect_log(path)
-    assert s.complete and s.messages == 17 and s.gaps["complete"] == "true"
+    # 17 bus messages + the camera frame's foxglove.RawImage view on the recorder's channel.
+    assert s.complete and s.messages == 18 and s.gaps["complete"] == "true"
     (ep,) = s.episodes
     assert ep.outcome == "success" and ep.attempts == 2
     stages = [st.stage for st in ep.steps]
@@ -209,7 +210,7 @@ def test_record_recover_cli(tmp_path: Path) -> None:
     out = _triplebus("record", "--recover", str(cut), str(tmp_path / "ok.mcap"))
     assert out.returncode == 0, out.stderr
     r = LogReader(tmp_path / "ok.mcap")
-    assert len(list(r.messages())) == 17 and r.complete
+    assert len(list(r.messages())) == 18 and r.complete  # 17 + the frame's RawImage view
 
 
 def test_cli_help() -> None:

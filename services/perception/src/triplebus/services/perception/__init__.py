@@ -20,7 +20,6 @@ from triplebus.services.perception._errors import FrameError, PerceptionError
 from triplebus.services.perception._frames import (
     camera_frame,
     frame_arrays,
-    raw_image_json,
     validate_camera,
 )
 from triplebus.services.perception._perceive import (
@@ -58,7 +57,6 @@ __all__ = [
     "overhead_camera",
     "perceive",
     "project_points",
-    "raw_image_json",
     "render_synthetic",
     "validate_camera",
     "wrap_angle",

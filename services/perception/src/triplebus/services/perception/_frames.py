@@ -1,4 +1,4 @@
-"""Camera frames as arrays and back, validation, and Foxglove `RawImage` JSON.
+"""Camera frames as arrays and back, and their validation.
 
 A `CameraFrame` carries packed rgb8 rows and float32 depth in metres along the optical axis
 (little-endian, row-major). Structural problems raise `FrameError` here so the pipeline only
@@ -7,9 +7,7 @@ ever sees arrays of the declared shape.
 
 from __future__ import annotations
 
-import base64
 import math
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -22,7 +20,6 @@ __all__ = [
     "RgbImage",
     "camera_frame",
     "frame_arrays",
-    "raw_image_json",
     "validate_camera",
 ]
 
@@ -119,27 +116,3 @@ def camera_frame(
     )
 
 
-def raw_image_json(frame: CameraFrame, *, depth: bool = False) -> dict[str, Any]:
-    """A `foxglove.RawImage` JSON object for the frame's colour (or depth) image.
-
-    Args:
-        frame: the camera frame.
-        depth: give the depth image (encoding `32FC1`, 4 bytes a pixel) instead of rgb8.
-
-    Returns:
-        `{timestamp: {sec, nsec}, frame_id, width, height, encoding, step, data}` with `data`
-        base64, as Foxglove decodes a JSON `RawImage` message. The timestamp is the frame's
-        `stamp_ns`, or the header's send time when the frame carries no stamp.
-    """
-    cam = frame.camera
-    stamp = frame.stamp_ns or frame.header.sent_ns
-    payload = frame.depth if depth else frame.rgb
-    return {
-        "timestamp": {"sec": stamp // 1_000_000_000, "nsec": stamp % 1_000_000_000},
-        "frame_id": frame.frame_id,
-        "width": cam.width,
-        "height": cam.height,
-        "encoding": "32FC1" if depth else "rgb8",
-        "step": cam.width * (4 if depth else 3),
-        "data": base64.b64encode(payload).decode("ascii"),
-    }

@@ -14,8 +14,14 @@ from typing import IO, Any
 
 import msgspec
 from mcap.writer import CompressionType, Writer
-from triplebus.schemas import json_schema, schema_name, topics
+from triplebus.schemas import CameraFrame, json_schema, schema_name, topics
 from triplebus.services.recorder._errors import RecorderError, TopicTypeChanged
+from triplebus.services.recorder._foxglove import (
+    RAW_IMAGE_SCHEMA,
+    RAW_IMAGE_SCHEMA_NAME,
+    image_topic,
+    raw_image,
+)
 from triplebus.services.recorder._gaps import GapTracker
 from triplebus.services.recorder._meta import (
     GAPS_ATTACHMENT,
@@ -32,6 +38,8 @@ __all__ = ["LIBRARY", "McapLog", "parse_header"]
 
 LIBRARY = "triplebus-recorder/0.1"
 _UINT32 = 0xFFFFFFFF
+_FRAME_TAG = b'"type":"CameraFrame"'
+_frame_decoder = msgspec.json.Decoder(CameraFrame)
 
 
 class _Hdr(msgspec.Struct, kw_only=True):
@@ -219,6 +227,21 @@ class McapLog:
             sequence=seq & _UINT32,
         )
         self._times(log_ns)
+        # msgspec writes the tag first, so a prefix test finds frames without decoding others.
+        if _FRAME_TAG in payload[:32]:
+            self._image(key, payload, log_ns, publish_ns, seq)
+
+    def _image(self, key: str, payload: bytes, log_ns: int, publish_ns: int, seq: int) -> None:
+        """Also write a `CameraFrame` as `foxglove.RawImage` on the recorder's image channel."""
+        try:
+            frame = _frame_decoder.decode(payload)
+        except msgspec.DecodeError:
+            return  # recorded verbatim above; an undecodable frame just gets no image view
+        ns, _ = topics.parse_key(key)
+        cid = self.channel(image_topic(ns, frame.header.sender), RAW_IMAGE_SCHEMA_NAME,
+                           RAW_IMAGE_SCHEMA, metadata={"triplebus.recorder_internal": "1",
+                                                       "triplebus.source_topic": key})
+        self.write_on(cid, msgspec.json.encode(raw_image(frame)), log_ns, publish_ns, seq)
 
     def write_on(
         self, channel_id: int, payload: bytes, log_ns: int, publish_ns: int, seq: int

@@ -4,6 +4,7 @@ These are **not bus keys**. They never start with ``triplebus/`` so that no read
 them for traffic (replay skips them), and they are only ever written by the recorder itself.
 
     _recorder/<ns>/liveliness      PeerEvent per join/leave seen through liveliness tokens
+    _recorder/<ns>/image/<sender>  foxglove.RawImage of every CameraFrame (see _foxglove.py)
 
 Metadata records (MCAP ``Metadata``, shown by Foxglove and ``mcap info``/``mcap cat``):
 
