@@ -8,6 +8,7 @@ Peers meet at `hub`: the controlling process listens there itself; everyone else
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import os
 import signal
@@ -70,6 +71,19 @@ class DeploymentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     run_dir: str = "runs/up"
     processes: list[ProcSpec] = msgspec.field(default_factory=_default_procs)
     ready_timeout_s: float = 120.0
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: get SIGTERM when the controlling process dies, however it
+    dies (even SIGKILL), so a crashed `demo`/`bench` never leaves a deployment behind."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+    except OSError:  # not Linux/glibc: stop() still ends the children on a normal exit
+        return
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+_PR_SET_PDEATHSIG = 1
 
 
 def free_hub() -> str:
@@ -135,7 +149,8 @@ class Deployment:
                     args += ["--set", s]
                 log = (self.log_dir / f"{spec.role}-{i}.log").open("wb")
                 proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
-                                        stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                                        stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                                        preexec_fn=_die_with_parent)
                 self.procs.append((f"{spec.role}-{i}", proc, log))
 
     def expected(self) -> dict[str, int]:
