@@ -13,6 +13,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import logging
+import os
 import signal
 import threading
 import time
@@ -50,6 +51,12 @@ log = logging.getLogger("triplebus.node")
 
 _FIFO_CAPACITY = 65536
 _JOIN_TIMEOUT_S = 5.0
+
+
+def _hard_exit(instance: str, grace: float) -> None:
+    log.error("%s did not close within %.0f s; exiting without further cleanup", instance, grace)
+    logging.shutdown()
+    os._exit(3)
 
 
 class NodeStats(msgspec.Struct, kw_only=True):
@@ -226,13 +233,24 @@ class Node:
         """Ask `run_forever()` to return (safe from any thread and from signal handlers)."""
         self._stop.set()
 
-    def run_forever(self, poll: float = 0.5) -> None:
-        """Block until SIGINT/SIGTERM or `stop()`, then close."""
+    def run_forever(self, poll: float = 0.5, exit_grace: float | None = 15.0) -> None:
+        """Block until SIGINT/SIGTERM or `stop()`, then close.
+
+        Args:
+            poll: how often the wait wakes up (signals are handled between wake-ups).
+            exit_grace: a process-level guarantee: if closing takes longer than this
+                (in-flight handlers stuck, a Zenoh teardown hang), the process exits with
+                status 3 instead of hanging. None: no watchdog (library use).
+        """
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 signal.signal(sig, lambda *_: self._stop.set())
         while not self._stop.wait(poll):
             pass
+        if exit_grace is not None:
+            watchdog = threading.Timer(exit_grace, _hard_exit, args=(self.instance, exit_grace))
+            watchdog.daemon = True
+            watchdog.start()
         self.close()
 
     def close(self) -> None:
