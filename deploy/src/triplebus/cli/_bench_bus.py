@@ -289,19 +289,36 @@ def _percentiles(ns: list[int]) -> dict[str, float]:
     return {"p50_us": q[49] / 1e3, "p99_us": q[98] / 1e3}
 
 
-def run_bench(seconds: float, pings: int, as_json: bool) -> int:
+def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Figure by figure, the median over rounds."""
+    out: dict[str, Any] = {}
+    for key, first in runs[0].items():
+        if isinstance(first, dict):
+            out[key] = {k: statistics.median(r[key][k] for r in runs) for k in first}
+        else:
+            out[key] = statistics.median(r[key] for r in runs)
+    return out
+
+
+def run_bench(seconds: float, pings: int, as_json: bool, rounds: int = 3) -> int:
     """Run all measurements and print them (table or one JSON object)."""
     from rich.console import Console
     from rich.table import Table
 
     console = Console(stderr=True)
-    with console.status("raw zenoh-python (FIFO delivery)…"):
-        raw = _bench_raw("fifo", seconds, pings)
-    with console.status("raw zenoh-python (callback delivery)…"):
-        raw_cb = _bench_raw("callback", seconds, pings)
-    with console.status("typed runtime…"):
-        typed = _bench_typed(seconds, pings)
-    figures: dict[str, Any] = {"raw_fifo": raw, "raw_callback": raw_cb, "typed": typed, "ratios": {}}
+    # Rounds interleave the three setups and the median of each figure is reported, so a
+    # burst of load on this 2-core machine does not land on one setup only.
+    runs: dict[str, list[dict[str, Any]]] = {"raw_fifo": [], "raw_callback": [], "typed": []}
+    for r in range(rounds):
+        with console.status(f"round {r + 1}/{rounds}: raw zenoh-python (FIFO delivery)…"):
+            runs["raw_fifo"].append(_bench_raw("fifo", seconds, pings))
+        with console.status(f"round {r + 1}/{rounds}: raw zenoh-python (callback delivery)…"):
+            runs["raw_callback"].append(_bench_raw("callback", seconds, pings))
+        with console.status(f"round {r + 1}/{rounds}: typed runtime…"):
+            runs["typed"].append(_bench_typed(seconds, pings))
+    raw, raw_cb, typed = (_median_run(runs[k]) for k in ("raw_fifo", "raw_callback", "typed"))
+    figures: dict[str, Any] = {"raw_fifo": raw, "raw_callback": raw_cb, "typed": typed,
+                               "rounds": rounds, "ratios": {}}
     for size in _SIZES:
         figures["ratios"][f"rtt_p50_{size}_typed_over_raw"] = typed[f"rtt_{size}"]["p50_us"] / raw[f"rtt_{size}"]["p50_us"]
         figures["ratios"][f"tput_{size}_typed_over_raw"] = typed[f"tput_{size}"] / raw[f"tput_{size}"]

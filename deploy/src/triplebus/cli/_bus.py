@@ -106,10 +106,11 @@ def register_bench(bench_sub: argparse._SubParsersAction) -> None:  # type: igno
     p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
     p.add_argument("--seconds", type=float, default=3.0, help="duration of each throughput run")
     p.add_argument("--pings", type=int, default=3000, help="round trips per latency run")
+    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians are reported")
 
     def run(args: argparse.Namespace) -> int:
         from triplebus.cli._bench_bus import run_bench
 
-        return run_bench(args.seconds, args.pings, args.json)
+        return run_bench(args.seconds, args.pings, args.json, args.rounds)
 
     p.set_defaults(func=run)
