@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-
 from triplebus.runtime import BusConfig
 
 PEER = Path(__file__).with_name("peer_proc.py")
@@ -105,7 +104,9 @@ class Proc:
 
 
 def peer(mode: str, role: str, instance: str, bus: BusConfig) -> Proc:
-    return Proc([sys.executable, str(PEER), mode, role, instance, msgspec.json.encode(bus).decode()])
+    return Proc(
+        [sys.executable, str(PEER), mode, role, instance, msgspec.json.encode(bus).decode()]
+    )
 
 
 def jline(line: str) -> dict[str, Any]:

@@ -16,7 +16,6 @@ import threading
 import time
 
 import msgspec
-
 from triplebus.runtime import BusConfig, Node, NodeConfig
 from triplebus.schemas import ExecuteRequest, ExecuteResult, Message, Status, topics
 
@@ -30,6 +29,7 @@ def main() -> None:
         print(json.dumps(obj), flush=True)
 
     if mode == "serve":
+
         def handle(req: Message) -> Message:
             assert isinstance(req, ExecuteRequest)
             if req.code.startswith("sleep:"):

@@ -9,7 +9,6 @@ from collections.abc import Iterator
 
 import pytest
 from busproc import Proc, free_port, jline, peer
-
 from triplebus.runtime import BusConfig, Node, NodeConfig, PeerLost, RequestTimeout
 from triplebus.schemas import Event, ExecuteRequest, ExecuteResult, topics
 
@@ -51,7 +50,9 @@ def test_peers_exchange_typed_messages_and_requests(procs: list[Proc]) -> None:
 
 def test_clients_through_a_router_process(procs: list[Proc]) -> None:
     port = free_port()
-    router = Proc([sys.executable, "-m", "triplebus.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"])
+    router = Proc(
+        [sys.executable, "-m", "triplebus.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"]
+    )
     procs.append(router)
     router.expect("listening on")
     client = BusConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"])
@@ -84,7 +85,11 @@ def test_killed_process_is_detected_through_liveliness_and_fails_pending(procs: 
         victim.expect("READY")
         me.wait_for_peers("sim", 1, 15)
         left = threading.Event()
-        me.on_peer(lambda role, inst, alive: left.set() if (role, inst, alive) == ("sim", "w1", False) else None)
+        me.on_peer(
+            lambda role, inst, alive: (
+                left.set() if (role, inst, alive) == ("sim", "w1", False) else None
+            )
+        )
         errors: list[BaseException] = []
 
         def ask() -> None:

@@ -17,7 +17,6 @@ from concurrent.futures import ThreadPoolExecutor
 import pytest
 from busproc import Proc, free_port
 from chat_server import ChatServer
-
 from triplebus.runtime import BusConfig, Node, NodeConfig
 from triplebus.schemas import SceneObservation, SolveRequest, SolveResult, topics
 
@@ -32,9 +31,17 @@ def chat() -> Iterator[ChatServer]:
 
 
 def _solver(hub: str, instance: str, url: str, model: str) -> Proc:
-    sets = [f"node.ns={NS}", f"node.bus.connect={json.dumps([hub])}", f"node.instance={instance}",
-            "model.backend=openai", f"model.model={model}", f"model.base_url={url}",
-            "model.retries=0", "concurrency=4", "check_attempts=1"]
+    sets = [
+        f"node.ns={NS}",
+        f"node.bus.connect={json.dumps([hub])}",
+        f"node.instance={instance}",
+        "model.backend=openai",
+        f"model.model={model}",
+        f"model.base_url={url}",
+        "model.retries=0",
+        "concurrency=4",
+        "check_attempts=1",
+    ]
     args = [sys.executable, "-m", "triplebus.agents.solver"]
     for s in sets:
         args += ["--set", s]
@@ -42,13 +49,21 @@ def _solver(hub: str, instance: str, url: str, model: str) -> Proc:
 
 
 def _cli(hub: str, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "triplebus.cli", *args, "--ns", NS, "--connect", hub],
-                          capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [sys.executable, "-m", "triplebus.cli", *args, "--ns", NS, "--connect", hub],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def _ask(node: Node, n: int) -> SolveResult:
-    req = SolveRequest(header=node.header(episode_id=f"ep-{n}"), instruction=f"task {n}",
-                       tasks=[f"task {n}"], scene=SceneObservation(header=node.header(), scene="observable"))
+    req = SolveRequest(
+        header=node.header(episode_id=f"ep-{n}"),
+        instruction=f"task {n}",
+        tasks=[f"task {n}"],
+        scene=SceneObservation(header=node.header(), scene="observable"),
+    )
     rep = node.request("solver", req, timeout=30, failover=1)
     assert isinstance(rep, SolveResult)
     return rep
@@ -69,7 +84,9 @@ def _replies_counter(node: Node) -> Counter[str]:
 def test_swap_while_requests_are_in_flight(chat: ChatServer) -> None:
     port = free_port()
     hub = f"tcp/127.0.0.1:{port}"
-    with Node(NodeConfig(role="cli", ns=NS, bus=BusConfig(listen=[hub], connect=[]), heartbeat_s=0)) as node:
+    with Node(
+        NodeConfig(role="cli", ns=NS, bus=BusConfig(listen=[hub], connect=[]), heartbeat_s=0)
+    ) as node:
         solver = _solver(hub, "solver-a", chat.url, "old-model")
         try:
             assert node.wait_for_peers("solver", 1, 30) == ["solver-a"]
@@ -79,13 +96,18 @@ def test_swap_while_requests_are_in_flight(chat: ChatServer) -> None:
                 assert chat.wait_received(3), "the old model never got the first requests"
                 swap = _cli(hub, "swap", "solver", "--model", "new-model", "--base-url", chat.url)
                 assert swap.returncode == 0, swap.stderr
-                assert "openai:old-model -> openai:new-model (3 request(s) finishing on the old model)" in swap.stdout
+                assert (
+                    "openai:old-model -> openai:new-model (3 request(s) finishing on the old model)"
+                    in swap.stdout
+                )
                 after = [pool.submit(_ask, node, 10 + i) for i in range(3)]
                 old = [f.result(60) for f in before]
                 new = [f.result(60) for f in after]
             assert all("answered by old-model" in r.code for r in old)
             assert all("answered by new-model" in r.code for r in new)
-            assert {r.model for r in old} == {"openai:old-model"} and {r.model for r in new} == {"openai:new-model"}
+            assert {r.model for r in old} == {"openai:old-model"} and {r.model for r in new} == {
+                "openai:new-model"
+            }
             ids = [r.header.parent_id for r in old + new]
             assert len(set(ids)) == 6 and all(replies[i] == 1 for i in ids), replies
         finally:
@@ -95,7 +117,9 @@ def test_swap_while_requests_are_in_flight(chat: ChatServer) -> None:
 def test_second_instance_with_another_model_then_drain_the_first(chat: ChatServer) -> None:
     port = free_port()
     hub = f"tcp/127.0.0.1:{port}"
-    with Node(NodeConfig(role="cli", ns=NS, bus=BusConfig(listen=[hub], connect=[]), heartbeat_s=0)) as node:
+    with Node(
+        NodeConfig(role="cli", ns=NS, bus=BusConfig(listen=[hub], connect=[]), heartbeat_s=0)
+    ) as node:
         first = _solver(hub, "solver-a", chat.url, "old-model")
         second = None
         try:

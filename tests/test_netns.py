@@ -13,7 +13,6 @@ from collections.abc import Iterator
 
 import pytest
 from busproc import PEER, Proc, jline
-
 from triplebus.runtime import BusConfig
 
 A_ADDR, B_ADDR = "198.18.0.1", "198.18.0.2"
@@ -62,7 +61,9 @@ def test_router_in_one_namespace_client_in_the_other(hosts: tuple[str, str]) -> 
     a, b = hosts
     import msgspec
 
-    router = Proc(_in(a, sys.executable, "-m", "triplebus.cli", "router", "--listen", f"tcp/{A_ADDR}:7447"))
+    router = Proc(
+        _in(a, sys.executable, "-m", "triplebus.cli", "router", "--listen", f"tcp/{A_ADDR}:7447")
+    )
     procs = [router]
     try:
         router.expect("listening on", 20)

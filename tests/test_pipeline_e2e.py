@@ -14,10 +14,9 @@ import time
 from collections.abc import Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import pytest
-
 from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 from triplebus.cli._run import submit
 from triplebus.runtime import Node
@@ -29,11 +28,16 @@ pytestmark = pytest.mark.slow
 ROLES = ("sim", "library", "simplifier", "solver", "summarizer", "supervisor")
 
 
-def _deploy(tmp: Path, ns: str, sets: dict[str, list[str]] | None = None,
-            procs: list[ProcSpec] | None = None) -> Deployment:
+def _deploy(
+    tmp: Path,
+    ns: str,
+    sets: dict[str, list[str]] | None = None,
+    procs: list[ProcSpec] | None = None,
+) -> Deployment:
     procs = procs or [ProcSpec(role=r) for r in ROLES]
-    cfg = DeploymentConfig(ns=ns, hub=free_hub(), run_dir=str(tmp / ns), processes=procs,
-                           ready_timeout_s=120)
+    cfg = DeploymentConfig(
+        ns=ns, hub=free_hub(), run_dir=str(tmp / ns), processes=procs, ready_timeout_s=120
+    )
     return Deployment(cfg, sets)
 
 
@@ -59,7 +63,7 @@ def pipeline(tmp_path: Path) -> Iterator[tuple[Deployment, Node]]:
 
 
 def test_instruction_succeeds_and_learned_api_is_reused(pipeline: tuple[Deployment, Node]) -> None:
-    dep, node = pipeline
+    _, node = pipeline
     reference = (
         "pri.grab('yellow_block')\n"
         "pos, quat = pri.get_obj_pose('black_mug')\n"
@@ -69,16 +73,23 @@ def test_instruction_succeeds_and_learned_api_is_reused(pipeline: tuple[Deployme
     )
     goal = _ground(node, reference)
     versions: list[LibraryVersion] = []
-    node.subscribe(topics.library_update(node.ns), lambda m: versions.append(m) if isinstance(m, LibraryVersion) else None)
+    node.subscribe(
+        topics.library_update(node.ns),
+        lambda m: versions.append(m) if isinstance(m, LibraryVersion) else None,
+    )
 
-    first = submit(node, "Stack the banana-colored block on the night-colored mug.", goal=goal, timeout=120)
+    first = submit(
+        node, "Stack the banana-colored block on the night-colored mug.", goal=goal, timeout=120
+    )
     assert first.outcome == "success", first
     assert first.score is not None and first.score < 0.05
     assert first.executed_ok and first.attempts == 1
     assert first.learned, f"no skill learned: {first}"
     learned = first.learned[0]
 
-    second = submit(node, "Put the sky colored block on top of the grass colored block.", timeout=120)
+    second = submit(
+        node, "Put the sky colored block on top of the grass colored block.", timeout=120
+    )
     assert second.outcome == "executed", second
     assert f"pri.{learned}(" in second.code, second.code
     assert second.library_version >= first.library_version
@@ -87,7 +98,7 @@ def test_instruction_succeeds_and_learned_api_is_reused(pipeline: tuple[Deployme
 class _Scripted(BaseHTTPRequestHandler):
     """A chat server whose solver answers wrong first and right after feedback."""
 
-    calls: list[str] = []
+    calls: ClassVar[list[str]] = []
 
     def log_message(self, *args: Any) -> None:
         pass
@@ -100,10 +111,22 @@ class _Scripted(BaseHTTPRequestHandler):
         time.sleep(delay)
         fixed = "unknown object" in prompt  # the sim's error text came back as feedback
         code = "pri.gripper_ctrl('close')" if fixed else "pri.grab('purple_block')"
-        out = json.dumps({"id": "x", "object": "chat.completion", "created": 0, "model": body["model"],
-                          "choices": [{"index": 0, "finish_reason": "stop",
-                                       "message": {"role": "assistant", "content": f"```python\n{code}\n```"}}],
-                          "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}).encode()
+        out = json.dumps(
+            {
+                "id": "x",
+                "object": "chat.completion",
+                "created": 0,
+                "model": body["model"],
+                "choices": [
+                    {
+                        "index": 0,
+                        "finish_reason": "stop",
+                        "message": {"role": "assistant", "content": f"```python\n{code}\n```"},
+                    }
+                ],
+                "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2},
+            }
+        ).encode()
         self.send_response(200)
         self.send_header("Content-Type", "application/json")
         self.send_header("Content-Length", str(len(out)))
@@ -125,9 +148,15 @@ def scripted_model() -> Iterator[str]:
 
 
 def test_broken_code_is_fixed_through_feedback(tmp_path: Path, scripted_model: str) -> None:
-    sets = {"solver": ["model.backend=openai", "model.model=scripted", f"model.base_url={scripted_model}",
-                       "model.retries=0"],
-            "supervisor": ["learn=false"]}
+    sets = {
+        "solver": [
+            "model.backend=openai",
+            "model.model=scripted",
+            f"model.base_url={scripted_model}",
+            "model.retries=0",
+        ],
+        "supervisor": ["learn=false"],
+    }
     dep = _deploy(tmp_path, "fb", sets)
     with dep.controller() as node:
         dep.start()
@@ -139,12 +168,19 @@ def test_broken_code_is_fixed_through_feedback(tmp_path: Path, scripted_model: s
             dep.stop()
     assert res.outcome == "success", (res.error, res.attempts, res.code)
     assert res.attempts == 2
-    assert "unknown object 'purple_block'" in _Scripted.calls[-1]  # the sim's error reached the model
+    assert (
+        "unknown object 'purple_block'" in _Scripted.calls[-1]
+    )  # the sim's error reached the model
 
 
 def test_solver_killed_mid_episode_is_replaced(tmp_path: Path, scripted_model: str) -> None:
-    slow = ["model.backend=openai", "model.model=slow-30", f"model.base_url={scripted_model}",
-            "model.retries=0", "model.timeout_s=60"]
+    slow = [
+        "model.backend=openai",
+        "model.model=slow-30",
+        f"model.base_url={scripted_model}",
+        "model.retries=0",
+        "model.timeout_s=60",
+    ]
     procs = [ProcSpec(role=r) for r in ROLES if r != "solver"]
     procs.append(ProcSpec(role="solver", set=slow))
     dep = _deploy(tmp_path, "kill", {"supervisor": ["learn=false"]}, procs)
@@ -153,15 +189,23 @@ def test_solver_killed_mid_episode_is_replaced(tmp_path: Path, scripted_model: s
         try:
             dep.wait_ready(node)
             box: list[Any] = []
-            t = threading.Thread(target=lambda: box.append(submit(node, "Close the gripper.", timeout=120)))
+            t = threading.Thread(
+                target=lambda: box.append(submit(node, "Close the gripper.", timeout=120))
+            )
             t.start()
             deadline = time.monotonic() + 60
             while not _Scripted.calls and time.monotonic() < deadline:
                 time.sleep(0.05)
             assert _Scripted.calls, "the slow solver never received the request"
             # A second solver (rules backend) joins; then the busy one dies with SIGKILL.
-            spare = Deployment(DeploymentConfig(ns=dep.cfg.ns, hub=dep.cfg.hub, run_dir=str(tmp_path / "spare"),
-                                                processes=[ProcSpec(role="solver", set=["node.instance=solver-spare"])]))
+            spare = Deployment(
+                DeploymentConfig(
+                    ns=dep.cfg.ns,
+                    hub=dep.cfg.hub,
+                    run_dir=str(tmp_path / "spare"),
+                    processes=[ProcSpec(role="solver", set=["node.instance=solver-spare"])],
+                )
+            )
             spare.start()
             try:
                 node.wait_for_peers("solver", 2, 60)
@@ -192,8 +236,13 @@ def test_episode_on_the_perceived_scene(tmp_path: Path) -> None:
                 "pri.reset_robot()\n"
             )
             goal = _ground(node, reference)
-            res = submit(node, "Put the blood colored cube on the sky colored block.", goal=goal,
-                         perception=True, timeout=120)
+            res = submit(
+                node,
+                "Put the blood colored cube on the sky colored block.",
+                goal=goal,
+                perception=True,
+                timeout=120,
+            )
         finally:
             dep.stop()
     assert res.outcome == "success", (res.error, res.tasks, res.code)

@@ -12,7 +12,6 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
-
 from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 from triplebus.cli._run import submit
 from triplebus.services.recorder import DEFAULT_IGNORE, compare_payloads, read_messages
@@ -27,8 +26,9 @@ ROLES = ("recorder", "sim", "library", "simplifier", "solver", "summarizer", "su
 
 
 def _run(run_dir: Path, sets: dict[str, list[str]]) -> Path:
-    cfg = DeploymentConfig(ns="rp", hub=free_hub(), run_dir=str(run_dir),
-                           processes=[ProcSpec(role=r) for r in ROLES])
+    cfg = DeploymentConfig(
+        ns="rp", hub=free_hub(), run_dir=str(run_dir), processes=[ProcSpec(role=r) for r in ROLES]
+    )
     dep = Deployment(cfg, sets)
     with dep.controller() as node:
         dep.start()
@@ -57,7 +57,9 @@ def _by_topic(mcap: Path) -> dict[str, list[object]]:
 def test_recorded_episodes_replay_offline_to_the_same_messages(tmp_path: Path) -> None:
     first = _run(tmp_path / "live", {})
     replay = ["model.backend=replay", f"model.replay_file={first}", "model.model=replay"]
-    second = _run(tmp_path / "replayed", {r: replay for r in ("simplifier", "solver", "summarizer")})
+    second = _run(
+        tmp_path / "replayed", {r: replay for r in ("simplifier", "solver", "summarizer")}
+    )
     a, b = _by_topic(first), _by_topic(second)
     assert set(a) == set(b)
     assert any("/llm/solver/" in k for k in a) and any("/rpc/sim/" in k for k in a)

@@ -10,7 +10,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-
 from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 from triplebus.runtime import Node
 from triplebus.schemas import ExecuteRequest, ExecuteResult, Status, topics
@@ -19,15 +18,23 @@ pytestmark = pytest.mark.slow
 
 CODE = "pri.grab('red_block')\npri.move_gripper_orientation('left', 0.05)\n"
 # Long enough in simulated motion that a kill lands while it runs.
-SLOW = "\n".join(["for i in range(150):",
-                  "    pri.move_gripper_orientation('left', 0.05)",
-                  "    pri.move_gripper_orientation('right', 0.05)"]) + "\n"
+SLOW = (
+    "\n".join(
+        [
+            "for i in range(150):",
+            "    pri.move_gripper_orientation('left', 0.05)",
+            "    pri.move_gripper_orientation('right', 0.05)",
+        ]
+    )
+    + "\n"
+)
 
 
 @pytest.fixture
 def workers(tmp_path: Path) -> Iterator[tuple[Deployment, Node]]:
-    cfg = DeploymentConfig(ns="simw", hub=free_hub(), run_dir=str(tmp_path),
-                           processes=[ProcSpec(role="sim", count=2)])
+    cfg = DeploymentConfig(
+        ns="simw", hub=free_hub(), run_dir=str(tmp_path), processes=[ProcSpec(role="sim", count=2)]
+    )
     dep = Deployment(cfg)
     with dep.controller() as node:
         dep.start()
@@ -66,7 +73,11 @@ def test_parallel_requests_each_handled_exactly_once(workers: tuple[Deployment, 
     assert {r.worker for r in results} == {"sim-0", "sim-1"}
     assert all(seen[r.header.parent_id] == 1 for r in results)
     # Same program, fresh scene each time: the same final state on both workers.
-    finals = {tuple(round(v, 3) for v in r.final_state.objects["red_block"].position) for r in results if r.final_state}
+    finals = {
+        tuple(round(v, 3) for v in r.final_state.objects["red_block"].position)
+        for r in results
+        if r.final_state
+    }
     assert len(finals) == 1
 
 

@@ -21,14 +21,21 @@ def test_every_wheel_installs_only_under_triplebus(tmp_path: Path) -> None:
     uv = shutil.which("uv")
     if uv is None:
         pytest.fail("uv is not on PATH: the README's commands install it (`pip install uv`)")
-    r = subprocess.run([uv, "build", "--all-packages", "--wheel", "--out-dir", str(tmp_path)],
-                       cwd=ROOT, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [uv, "build", "--all-packages", "--wheel", "--out-dir", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     wheels = sorted(tmp_path.glob("*.whl"))
     assert len(wheels) == 12, [w.name for w in wheels]
     for wheel in wheels:
         with zipfile.ZipFile(wheel) as zf:
-            tops = {n.split("/")[0] for n in zf.namelist() if not n.split("/")[0].endswith(".dist-info")}
+            tops = {
+                n.split("/")[0] for n in zf.namelist() if not n.split("/")[0].endswith(".dist-info")
+            }
             names = zf.namelist()
         assert tops == {"triplebus"}, f"{wheel.name} installs {tops}"
         assert not tops & BARE

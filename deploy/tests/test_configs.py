@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
 from triplebus.agents.solver import SolverConfig
 from triplebus.cli._deployment import DeploymentConfig, model_overrides
 from triplebus.runtime import ConfigError, load_config
@@ -32,7 +31,10 @@ def test_router_configs_parse_as_zenoh_configs(name: str) -> None:
 
 def test_backend_specs() -> None:
     assert model_overrides("rules") == ["model.backend=rules", "model.model=rules-v1"]
-    assert model_overrides("openai:qwen@http://127.0.0.1:8000/v1")[-1] == "model.base_url=http://127.0.0.1:8000/v1"
+    assert (
+        model_overrides("openai:qwen@http://127.0.0.1:8000/v1")[-1]
+        == "model.base_url=http://127.0.0.1:8000/v1"
+    )
     assert "model.replay_file=a.mcap" in model_overrides("replay:a.mcap")
     with pytest.raises(ConfigError, match="expected rules"):
         model_overrides("gpt4")

@@ -33,9 +33,13 @@ def _alive(pid: int) -> bool:
         return f.read().split(")")[-1].split()[0] != "Z"
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux-only")
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux"), reason="parent-death signal is Linux-only"
+)
 def test_children_die_when_the_controller_is_killed(tmp_path: Path) -> None:
-    ctl = subprocess.Popen([sys.executable, "-c", SCRIPT, str(tmp_path)], stdout=subprocess.PIPE, text=True)
+    ctl = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT, str(tmp_path)], stdout=subprocess.PIPE, text=True
+    )
     assert ctl.stdout is not None
     pids = [int(p) for p in ctl.stdout.readline().split()]
     assert len(pids) == 2 and all(_alive(p) for p in pids)

@@ -5,7 +5,6 @@ from pathlib import Path
 
 import msgspec
 import pytest
-
 from triplebus.runtime import BusConfig, ConfigError, NodeConfig, load_config, zenoh_config
 
 
@@ -16,7 +15,10 @@ class RoleConfig(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
 
 def test_load_config_with_overrides(tmp_path: Path) -> None:
     f = tmp_path / "solver.toml"
-    f.write_text('[node]\nrole = "solver"\nns = "lab"\n[node.bus]\nmode = "client"\nconnect = ["tcp/127.0.0.1:7447"]\n')
+    f.write_text(
+        '[node]\nrole = "solver"\nns = "lab"\n'
+        '[node.bus]\nmode = "client"\nconnect = ["tcp/127.0.0.1:7447"]\n'
+    )
     cfg = load_config(RoleConfig, f, ["attempts=5", "node.instance=gpu-1"])
     assert cfg.attempts == 5
     assert cfg.node.instance == "gpu-1" and cfg.node.ns == "lab"
@@ -26,7 +28,9 @@ def test_load_config_with_overrides(tmp_path: Path) -> None:
 def test_typo_fails_with_its_path(tmp_path: Path) -> None:
     f = tmp_path / "bad.toml"
     f.write_text('[node]\nrole = "solver"\n[node.bus]\nmulticast_scoutnig = true\n')
-    with pytest.raises(ConfigError, match=r"\$\.node\.bus.*multicast_scoutnig|multicast_scoutnig.*\$\.node\.bus"):
+    with pytest.raises(
+        ConfigError, match=r"\$\.node\.bus.*multicast_scoutnig|multicast_scoutnig.*\$\.node\.bus"
+    ):
         load_config(RoleConfig, f)
     with pytest.raises(ConfigError, match="does not exist"):
         load_config(RoleConfig, tmp_path / "missing.toml")
@@ -44,8 +48,15 @@ def test_default_bus_is_loopback_without_multicast() -> None:
 def test_tls_and_user_password_reach_zenoh_config() -> None:
     from triplebus.runtime import TlsConfig
 
-    bus = BusConfig(mode="client", connect=["tls/127.0.0.1:7447"], user="solver", password="pw",
-                    tls=TlsConfig(root_ca_certificate="/ca.pem", certificate="/c.pem", private_key="/k.pem", mtls=True))
+    bus = BusConfig(
+        mode="client",
+        connect=["tls/127.0.0.1:7447"],
+        user="solver",
+        password="pw",
+        tls=TlsConfig(
+            root_ca_certificate="/ca.pem", certificate="/c.pem", private_key="/k.pem", mtls=True
+        ),
+    )
     conf = zenoh_config(bus)
     assert json.loads(conf.get_json("transport/auth/usrpwd/user")) == "solver"
     assert json.loads(conf.get_json("transport/link/tls/root_ca_certificate")) == "/ca.pem"

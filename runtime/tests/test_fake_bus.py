@@ -1,7 +1,6 @@
 from __future__ import annotations
 
 import pytest
-
 from triplebus.runtime import (
     FakeNetwork,
     NoPeer,
@@ -10,7 +9,15 @@ from triplebus.runtime import (
     RequestTimeout,
     key_matches,
 )
-from triplebus.schemas import Event, ExecuteRequest, ExecuteResult, Message, Status, topics
+from triplebus.schemas import (
+    Event,
+    ExecuteRequest,
+    ExecuteResult,
+    Message,
+    RpcError,
+    Status,
+    topics,
+)
 
 
 @pytest.mark.parametrize(
@@ -48,8 +55,12 @@ def test_pubsub_roundtrips_through_json_and_filters_by_key() -> None:
     a, b = net.node("sim", "w1"), net.node("recorder", "r1")
     got: list[Status] = []
     b.subscribe(topics.status("default", "sim", "w1"), got.append)
-    a.publish(topics.status("default", "sim", "w1"), Status(header=a.header(), role="sim", instance="w1"))
-    a.publish(topics.status("default", "sim", "w2"), Status(header=a.header(), role="sim", instance="w2"))
+    a.publish(
+        topics.status("default", "sim", "w1"), Status(header=a.header(), role="sim", instance="w1")
+    )
+    a.publish(
+        topics.status("default", "sim", "w2"), Status(header=a.header(), role="sim", instance="w2")
+    )
     assert [s.instance for s in got] == ["w1"]
     assert got[0].header.sender == "w1" and got[0].header.seq == 1
 
@@ -57,7 +68,9 @@ def test_pubsub_roundtrips_through_json_and_filters_by_key() -> None:
 def test_publish_refuses_wrong_type_for_topic() -> None:
     a = FakeNetwork().node("sim", "w1")
     with pytest.raises(TypeError, match="cannot be published"):
-        a.publish(topics.status("default", "sim", "w1"), Event(header=a.header(), kind="x", message=""))
+        a.publish(
+            topics.status("default", "sim", "w1"), Event(header=a.header(), kind="x", message="")
+        )
 
 
 def test_request_reply_correlates_and_errors_are_typed() -> None:
@@ -110,8 +123,9 @@ def test_no_peer_and_peer_loss_with_failover() -> None:
     events: list[tuple[str, str, bool]] = []
     cli.on_peer(lambda r, i, a: events.append((r, i, a)))
     assert sorted(cli.peers("sim")) == ["w1", "w2"]
-    rep = cli.request("sim", ExecuteRequest(header=cli.header(), code="x"), timeout=1,
-                      instance=None, failover=1)
+    rep = cli.request(
+        "sim", ExecuteRequest(header=cli.header(), code="x"), timeout=1, instance=None, failover=1
+    )
     assert isinstance(rep, ExecuteResult)
     assert rep.worker in ("w1", "w2")
     if ("sim", "w1", False) in events:
@@ -133,8 +147,9 @@ def test_malformed_payload_is_counted_reported_and_dropped() -> None:
     assert sim.dropped_malformed == 2
     assert [e.kind for e in events] == ["malformed_payload", "malformed_payload"]
     cli = net.node("cli", "c1")
-    assert isinstance(cli.request("sim", ExecuteRequest(header=cli.header(), code="x"), timeout=1),
-                      ExecuteResult)
+    assert isinstance(
+        cli.request("sim", ExecuteRequest(header=cli.header(), code="x"), timeout=1), ExecuteResult
+    )
 
 
 def test_draining_instance_refuses_new_requests_and_failover_moves_on() -> None:
@@ -144,10 +159,16 @@ def test_draining_instance_refuses_new_requests_and_failover_moves_on() -> None:
     w2.serve(_sim_handler(w2))
     w1.drain()
     workers = {
-        cli.request("sim", ExecuteRequest(header=cli.header(), code="x"), timeout=1, failover=1).worker  # type: ignore[attr-defined]
+        cli.request(
+            "sim", ExecuteRequest(header=cli.header(), code="x"), timeout=1, failover=1
+        ).worker  # type: ignore[attr-defined]
         for _ in range(4)
     }
     assert workers == {"w2"}
+    # One refusal taught the requester: w1 was asked once, and is still alive (not dead).
+    refusals = [m for m in net.messages(RpcError) if m.header.sender == "w1"]
+    assert len(refusals) == 1 and refusals[0].error_kind == "Draining"  # type: ignore[attr-defined]
+    assert sorted(cli.peers("sim")) == ["w1", "w2"]
 
 
 def test_on_peer_reports_nodes_already_alive_then_changes() -> None:

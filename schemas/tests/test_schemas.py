@@ -3,7 +3,6 @@ from __future__ import annotations
 import jsonschema
 import msgspec
 import pytest
-
 from triplebus import schemas
 from triplebus.schemas import (
     SCHEMA_VERSION,
@@ -51,8 +50,10 @@ def test_older_reader_decodes_message_from_newer_schema() -> None:
         "gpu_util": 0.93,
         "queue": {"depth": 3},
     }
-    msg = msgspec.json.decode(msgspec.json.encode(newer), type=topics.type_for_key(
-        topics.status("lab", "solver", "solver-1").key))
+    msg = msgspec.json.decode(
+        msgspec.json.encode(newer),
+        type=topics.type_for_key(topics.status("lab", "solver", "solver-1").key),
+    )
     assert isinstance(msg, Status)
     assert msg.role == "solver" and msg.header.v == SCHEMA_VERSION + 1
 

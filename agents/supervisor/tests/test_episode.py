@@ -6,7 +6,6 @@ import json
 from typing import Any
 
 import pytest
-
 from triplebus.agents.simplifier import Simplifier
 from triplebus.agents.solver import Solver
 from triplebus.agents.summarizer import Summarizer
@@ -35,8 +34,11 @@ from triplebus.schemas import (
 )
 
 GOOD = "pri.gripper_ctrl('close')"
-MOVED = WorldState(gripper_pos=(0.45, 0.0, 0.24), gripper_state="close",
-                   objects={"red_block": ObjectPose(position=(0.5, 0.2, 0.44))})
+MOVED = WorldState(
+    gripper_pos=(0.45, 0.0, 0.24),
+    gripper_state="close",
+    objects={"red_block": ObjectPose(position=(0.5, 0.2, 0.44))},
+)
 
 
 class Scripted:
@@ -58,11 +60,17 @@ class Scripted:
             code = GOOD if req.feedback else "pri.grab('purple_block')"
             text = f"Thought.\n```python\n{code}\n```"
         elif call.role == "summarizer":
-            text = json.dumps({
-                "api": {"name": "close_it", "signature": "close_it()", "doc": "Close.",
-                        "source": "def close_it():\n    pri.gripper_ctrl('close')\n"},
-                "demo": {"task": "close the gripper", "thought": "", "code": "pri.close_it()"},
-            })
+            text = json.dumps(
+                {
+                    "api": {
+                        "name": "close_it",
+                        "signature": "close_it()",
+                        "doc": "Close.",
+                        "source": "def close_it():\n    pri.gripper_ctrl('close')\n",
+                    },
+                    "demo": {"task": "close the gripper", "thought": "", "code": "pri.close_it()"},
+                }
+            )
         else:
             text = json.dumps({"accept": True, "reason": ""})
         return LLMReply(text=text, model=self.model, backend=self.name)
@@ -78,15 +86,31 @@ def _pipeline(net: FakeNetwork, backend: Scripted, *, sim_error: bool = False) -
 
     def sim_handle(req: Message) -> Message:
         if isinstance(req, ResetRequest):
-            return SceneObservation(header=sim.header(parent=req), scene=req.scene, objects=[
-                ObjectObservation(name="red_block", color="red", shape="square", position=(0.5, 0.2, 0.44))])
+            return SceneObservation(
+                header=sim.header(parent=req),
+                scene=req.scene,
+                objects=[
+                    ObjectObservation(
+                        name="red_block", color="red", shape="square", position=(0.5, 0.2, 0.44)
+                    )
+                ],
+            )
         assert isinstance(req, ExecuteRequest)
         seen["exec"].append(req)
         if "purple" in req.code or sim_error:
-            return ExecuteResult(header=sim.header(parent=req), ok=False, error_kind="UnknownObjectError",
-                                 error_message="no object 'purple_block'; valid: red_block", error_line=1)
-        return ExecuteResult(header=sim.header(parent=req), ok=True, final_state=MOVED,
-                             api_calls=["gripper_ctrl('close')"])
+            return ExecuteResult(
+                header=sim.header(parent=req),
+                ok=False,
+                error_kind="UnknownObjectError",
+                error_message="no object 'purple_block'; valid: red_block",
+                error_line=1,
+            )
+        return ExecuteResult(
+            header=sim.header(parent=req),
+            ok=True,
+            final_state=MOVED,
+            api_calls=["gripper_ctrl('close')"],
+        )
 
     sim.serve(sim_handle)
     lib = net.node("library", "l1")
@@ -96,7 +120,9 @@ def _pipeline(net: FakeNetwork, backend: Scripted, *, sim_error: bool = False) -
             return RetrieveResult(header=lib.header(parent=req), demos=[], library_version=3)
         assert isinstance(req, LibraryAppend)
         seen["append"].append(req)
-        return LibraryUpdate(header=lib.header(parent=req), version=4, added=[req.api.name if req.api else ""])
+        return LibraryUpdate(
+            header=lib.header(parent=req), version=4, added=[req.api.name if req.api else ""]
+        )
 
     lib.serve(lib_handle)
     for role, cls in (("simplifier", Simplifier), ("solver", Solver), ("summarizer", Summarizer)):
@@ -105,7 +131,9 @@ def _pipeline(net: FakeNetwork, backend: Scripted, *, sim_error: bool = False) -
     return seen
 
 
-def _submit(net: FakeNetwork, cfg: SupervisorConfig, **kw: Any) -> tuple[EpisodeResult, list[SkillVerdict]]:
+def _submit(
+    net: FakeNetwork, cfg: SupervisorConfig, **kw: Any
+) -> tuple[EpisodeResult, list[SkillVerdict]]:
     sup = net.node("supervisor", "sup-1")
     sup.serve(Supervisor(sup, cfg).handle)
     verdicts: list[SkillVerdict] = []
@@ -113,7 +141,9 @@ def _submit(net: FakeNetwork, cfg: SupervisorConfig, **kw: Any) -> tuple[Episode
 
     cli = net.node("cli", "c1")
     cli.subscribe(topics.skill_verdict("default"), verdicts.append)
-    sub = TaskSubmission(header=cli.header(episode_id="ep-1"), task_id="t1", instruction="Close it.", **kw)
+    sub = TaskSubmission(
+        header=cli.header(episode_id="ep-1"), task_id="t1", instruction="Close it.", **kw
+    )
     res = cli.request("supervisor", sub, timeout=5)
     assert isinstance(res, EpisodeResult)
     return res, verdicts
@@ -125,7 +155,11 @@ CFG = SupervisorConfig(node=NodeConfig(role="supervisor"))
 def test_feedback_fixes_broken_code_and_goal_decides_success() -> None:
     net, backend = FakeNetwork(), Scripted()
     seen = _pipeline(net, backend)
-    goal = Goal(gripper_pos=(0.45, 0.0, 0.24), gripper_state="close", objects={"red_block": (0.5, 0.2, 0.44)})
+    goal = Goal(
+        gripper_pos=(0.45, 0.0, 0.24),
+        gripper_state="close",
+        objects={"red_block": (0.5, 0.2, 0.44)},
+    )
     res, verdicts = _submit(net, CFG, goal=goal)
     assert res.outcome == "success" and res.score == pytest.approx(0.0)
     assert res.attempts == 2  # first attempt raised in the sim, the feedback fixed it
@@ -133,17 +167,29 @@ def test_feedback_fixes_broken_code_and_goal_decides_success() -> None:
     assert "UnknownObjectError at line 1" in solver_calls[1].request.feedback  # type: ignore[union-attr]
     assert res.tasks == ["close the gripper"] and res.library_version == 4
     # Summary: verified by re-execution (exec #3 runs the demo with the new API) then appended.
-    assert seen["exec"][2].code.strip() == "pri.close_it()" and seen["exec"][2].apis[0].name == "close_it"
+    assert (
+        seen["exec"][2].code.strip() == "pri.close_it()"
+        and seen["exec"][2].apis[0].name == "close_it"
+    )
     assert verdicts[0].accepted and verdicts[0].checks["reproduces"]
     assert res.learned == ["close_it"] and seen["append"][0].api.name == "close_it"
-    assert set(res.stage_latency_s) >= {"observe", "simplify", "retrieve", "solve", "execute", "total"}
+    assert set(res.stage_latency_s) >= {
+        "observe",
+        "simplify",
+        "retrieve",
+        "solve",
+        "execute",
+        "total",
+    }
     assert res.header.episode_id == "ep-1"
 
 
 def test_wrong_final_state_is_a_failure_and_nothing_is_learned() -> None:
     net, backend = FakeNetwork(), Scripted()
     seen = _pipeline(net, backend)
-    goal = Goal(gripper_pos=(0.45, 0.1, 0.24), gripper_state="open", objects={"red_block": (0.5, 0.2, 0.44)})
+    goal = Goal(
+        gripper_pos=(0.45, 0.1, 0.24), gripper_state="open", objects={"red_block": (0.5, 0.2, 0.44)}
+    )
     res, _ = _submit(net, CFG, goal=goal)
     assert res.outcome == "failure"
     assert res.score == pytest.approx(0.1 + 0.05)

@@ -10,19 +10,30 @@ from pathlib import Path
 import jsonschema
 import msgspec
 from mcap.reader import make_reader
-
 from triplebus.schemas import CameraFrame, CameraInfo, Header, topics
 from triplebus.services.recorder._foxglove import RAW_IMAGE_SCHEMA_NAME, raw_image
 from triplebus.services.recorder._log import McapLog
 
 
 def _frame(w: int = 4, h: int = 3) -> CameraFrame:
-    cam = CameraInfo(width=w, height=h, fx=1, fy=1, cx=w / 2, cy=h / 2,
-                     world_from_camera=[1.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1])
+    cam = CameraInfo(
+        width=w,
+        height=h,
+        fx=1,
+        fy=1,
+        cx=w / 2,
+        cy=h / 2,
+        world_from_camera=[1.0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1],
+    )
     rgb = bytes(range(w * h * 3))
-    return CameraFrame(header=Header(msg_id="sim-1/7", sender="sim-1", sent_ns=5, seq=7),
-                       frame_id="table", stamp_ns=1_500_000_000, camera=cam, rgb=rgb,
-                       depth=b"\0" * (w * h * 4))
+    return CameraFrame(
+        header=Header(msg_id="sim-1/7", sender="sim-1", sent_ns=5, seq=7),
+        frame_id="table",
+        stamp_ns=1_500_000_000,
+        camera=cam,
+        rgb=rgb,
+        depth=b"\0" * (w * h * 4),
+    )
 
 
 def test_raw_image_fields() -> None:
@@ -42,7 +53,8 @@ def test_frame_is_recorded_verbatim_and_as_raw_image(tmp_path: Path) -> None:
         log.write(key, payload, 10)
         log.write(key, b'{"type":"CameraFrame","header":', 11)  # cut off: verbatim only
     with path.open("rb") as f:
-        seen = [(ch.topic, sc.name, msg.data, sc.data) for sc, ch, msg in make_reader(f).iter_messages()]
+        reader = make_reader(f)
+        seen = [(ch.topic, sc.name, msg.data, sc.data) for sc, ch, msg in reader.iter_messages()]
     bus = [s for s in seen if s[0] == key]
     images = [s for s in seen if s[1] == RAW_IMAGE_SCHEMA_NAME]
     assert [s[2] for s in bus] == [payload, b'{"type":"CameraFrame","header":']

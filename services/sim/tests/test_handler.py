@@ -101,6 +101,7 @@ def test_render_of_a_named_scene_shows_its_initial_state(sandbox: Sandbox) -> No
     assert isinstance(moved, ExecuteResult) and moved.ok
     after = h.handle(RenderRequest(header=_hdr(), width=64, height=48))  # current: block lifted
     again = h.handle(RenderRequest(header=_hdr(), width=64, height=48, scene="observable"))
-    assert isinstance(fresh, CameraFrame) and isinstance(after, CameraFrame) and isinstance(again, CameraFrame)
+    assert isinstance(fresh, CameraFrame) and isinstance(after, CameraFrame)
+    assert isinstance(again, CameraFrame)
     assert fresh.depth == again.depth  # a reset renders the same initial scene
     assert fresh.depth != after.depth

@@ -6,10 +6,10 @@ import json
 import math
 
 import pytest
+from triplebus.runtime.scoring import aggregate, goal_from_state, is_success, state_error
 from triplebus.schemas import Goal, ObjectPose, WorldState
 from triplebus.services.sim import load_scene
 from triplebus.services.sim.families import FAMILIES, classify_family
-from triplebus.runtime.scoring import aggregate, goal_from_state, is_success, state_error
 from triplebus.services.sim.scoring import parse_goal
 
 GOAL_POS = json.dumps(
@@ -70,7 +70,8 @@ def test_goal_from_state_keeps_scored_objects() -> None:
 
 def test_aggregate_sr_err_esr() -> None:
     # (executed, error, success): a task that did not execute keeps the error it was given.
-    s = aggregate([(True, 0.01, True), (True, 0.2, False), (False, 0.03, False), (True, 0.02, True)])
+    rows = [(True, 0.01, True), (True, 0.2, False), (False, 0.03, False), (True, 0.02, True)]
+    s = aggregate(rows)
     assert (s.tasks, s.executed, s.successes) == (4, 3, 2)
     assert s.sr == 0.5 and s.esr == pytest.approx(2 / 3)
     assert s.err == pytest.approx((0.01 + 0.2 + 0.03 + 0.02) / 4)

@@ -26,7 +26,7 @@ _PROVIDERS = (
 
 
 def _provider_modules() -> list[object]:
-    mods = []
+    mods: list[object] = []
     for name in _PROVIDERS:
         try:
             mods.append(importlib.import_module(name))

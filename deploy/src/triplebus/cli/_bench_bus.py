@@ -8,6 +8,8 @@ The parent process is the measurer; a child process (this module with `child` ar
 echoes (latency) or counts (throughput).
 """
 
+# zenoh-python's stubs leave undeclare() unannotated; everything else here is typed.
+# mypy: disable-error-code="no-untyped-call"
 from __future__ import annotations
 
 import json
@@ -21,7 +23,6 @@ import time
 from typing import Any
 
 import msgspec
-
 from triplebus.runtime import BusConfig, Node, NodeConfig
 from triplebus.schemas import Event, topics
 
@@ -62,8 +63,12 @@ def _child_raw(port: int, delivery: str) -> None:
     import zenoh
 
     with zenoh.open(_raw_conf([], [f"tcp/127.0.0.1:{port}"])) as s:
-        pong = s.declare_publisher("bench/raw/pong", congestion_control=zenoh.CongestionControl.BLOCK)
-        done = s.declare_publisher("bench/raw/done", congestion_control=zenoh.CongestionControl.BLOCK)
+        pong = s.declare_publisher(
+            "bench/raw/pong", congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        done = s.declare_publisher(
+            "bench/raw/done", congestion_control=zenoh.CongestionControl.BLOCK
+        )
         count = 0
         first = last = 0
 
@@ -82,7 +87,7 @@ def _child_raw(port: int, delivery: str) -> None:
             done.put(json.dumps({"count": count, "first": first, "last": last}).encode())
             count = 0
 
-        subs = []
+        subs: list[Any] = []
         if delivery == "callback":
             subs.append(s.declare_subscriber("bench/raw/ping", on_ping))
             subs.append(s.declare_subscriber("bench/raw/data", on_data))
@@ -114,7 +119,9 @@ def _child_raw(port: int, delivery: str) -> None:
 
 def _child_typed(port: int) -> None:
     bus = BusConfig(listen=[], connect=[f"tcp/127.0.0.1:{port}"])
-    with Node(NodeConfig(role="recorder", instance="bench-child", ns=_NS, bus=bus, heartbeat_s=0)) as node:
+    with Node(
+        NodeConfig(role="recorder", instance="bench-child", ns=_NS, bus=bus, heartbeat_s=0)
+    ) as node:
         pong_t = topics.event(_NS, "cli", "pong")
         done_t = topics.event(_NS, "cli", "done")
         count = 0
@@ -134,8 +141,15 @@ def _child_typed(port: int) -> None:
 
         def on_stop(msg: Event) -> None:
             nonlocal count
-            node.publish(done_t, Event(header=node.header(parent=msg), kind="done", message="",
-                                       detail={"count": count, "first": first, "last": last}))
+            node.publish(
+                done_t,
+                Event(
+                    header=node.header(parent=msg),
+                    kind="done",
+                    message="",
+                    detail={"count": count, "first": first, "last": last},
+                ),
+            )
             count = 0
 
         node.subscribe(topics.event(_NS, "cli", "ping"), on_ping)
@@ -182,9 +196,11 @@ def _bench_raw(delivery: str, seconds: float, pings: int) -> dict[str, Any]:
             result: dict[str, Any] = {}
             for size in _SIZES:
                 payload = b"x" * size
-                ping = s.declare_publisher("bench/raw/ping", congestion_control=zenoh.CongestionControl.BLOCK)
+                ping = s.declare_publisher(
+                    "bench/raw/ping", congestion_control=zenoh.CongestionControl.BLOCK
+                )
                 got = threading.Event()
-                pong = s.declare_subscriber("bench/raw/pong", lambda _: got.set())
+                pong = s.declare_subscriber("bench/raw/pong", lambda _, ev=got: ev.set())  # type: ignore[misc]
                 time.sleep(0.2)  # let the subscription declarations settle before timing
                 rtts: list[int] = []
                 for i in range(pings + 100):
@@ -234,7 +250,9 @@ def _raw_throughput(s: Any, payload: bytes, seconds: float) -> float:
 def _bench_typed(seconds: float, pings: int) -> dict[str, Any]:
     port = _free_port()
     bus = BusConfig(listen=[f"tcp/127.0.0.1:{port}"], connect=[])
-    with Node(NodeConfig(role="cli", instance="bench-parent", ns=_NS, bus=bus, heartbeat_s=0)) as node:
+    with Node(
+        NodeConfig(role="cli", instance="bench-parent", ns=_NS, bus=bus, heartbeat_s=0)
+    ) as node:
         child = _spawn(["child", "typed", "fifo", str(port)])
         try:
             if not node.wait_for_peers("recorder", 1, 30):
@@ -245,7 +263,7 @@ def _bench_typed(seconds: float, pings: int) -> dict[str, Any]:
             stop_t = topics.event(_NS, "cli", "stop")
             got = threading.Event()
             done_box: list[Event] = []
-            node.subscribe(topics.event(_NS, "cli", "pong"), lambda _: got.set())
+            node.subscribe(topics.event(_NS, "cli", "pong"), lambda _, ev=got: ev.set())  # type: ignore[misc]
 
             def on_done(msg: Event) -> None:
                 done_box.append(msg)
@@ -317,12 +335,23 @@ def run_bench(seconds: float, pings: int, as_json: bool, rounds: int = 3) -> int
         with console.status(f"round {r + 1}/{rounds}: typed runtime…"):
             runs["typed"].append(_bench_typed(seconds, pings))
     raw, raw_cb, typed = (_median_run(runs[k]) for k in ("raw_fifo", "raw_callback", "typed"))
-    figures: dict[str, Any] = {"raw_fifo": raw, "raw_callback": raw_cb, "typed": typed,
-                               "rounds": rounds, "ratios": {}}
+    figures: dict[str, Any] = {
+        "raw_fifo": raw,
+        "raw_callback": raw_cb,
+        "typed": typed,
+        "rounds": rounds,
+        "ratios": {},
+    }
     for size in _SIZES:
-        figures["ratios"][f"rtt_p50_{size}_typed_over_raw"] = typed[f"rtt_{size}"]["p50_us"] / raw[f"rtt_{size}"]["p50_us"]
-        figures["ratios"][f"tput_{size}_typed_over_raw"] = typed[f"tput_{size}"] / raw[f"tput_{size}"]
-        figures["ratios"][f"tput_{size}_typed_over_raw_callback"] = typed[f"tput_{size}"] / raw_cb[f"tput_{size}"]
+        figures["ratios"][f"rtt_p50_{size}_typed_over_raw"] = (
+            typed[f"rtt_{size}"]["p50_us"] / raw[f"rtt_{size}"]["p50_us"]
+        )
+        figures["ratios"][f"tput_{size}_typed_over_raw"] = (
+            typed[f"tput_{size}"] / raw[f"tput_{size}"]
+        )
+        figures["ratios"][f"tput_{size}_typed_over_raw_callback"] = (
+            typed[f"tput_{size}"] / raw_cb[f"tput_{size}"]
+        )
     if as_json:
         print(json.dumps(figures))
         return 0
@@ -330,9 +359,13 @@ def run_bench(seconds: float, pings: int, as_json: bool, rounds: int = 3) -> int
     for col in ("", "RTT p50 µs", "RTT p99 µs", "one-way msg/s"):
         table.add_column(col, justify="right")
     for size in _SIZES:
-        for name, r in (("raw (fifo)", raw), ("raw (callback)", raw_cb), ("typed", typed)):
-            table.add_row(f"{name} {size} B", f"{r[f'rtt_{size}']['p50_us']:.0f}",
-                          f"{r[f'rtt_{size}']['p99_us']:.0f}", f"{r[f'tput_{size}']:,.0f}")
+        for name, res in (("raw (fifo)", raw), ("raw (callback)", raw_cb), ("typed", typed)):
+            table.add_row(
+                f"{name} {size} B",
+                f"{res[f'rtt_{size}']['p50_us']:.0f}",
+                f"{res[f'rtt_{size}']['p99_us']:.0f}",
+                f"{res[f'tput_{size}']:,.0f}",
+            )
     Console().print(table)
     for k, v in figures["ratios"].items():
         print(f"{k}: {v:.2f}")

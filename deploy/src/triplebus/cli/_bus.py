@@ -16,8 +16,12 @@ __all__ = ["register", "register_bench", "run_router"]
 _DEFAULT_ROUTER_CONF = Path(__file__).resolve().parents[3] / "configs" / "router.json5"
 
 
-def run_router(config: Path | None, listen: list[str], ready: threading.Event | None = None,
-               stop: threading.Event | None = None) -> int:
+def run_router(
+    config: Path | None,
+    listen: list[str],
+    ready: threading.Event | None = None,
+    stop: threading.Event | None = None,
+) -> int:
     """Run a Zenoh router (zenoh-python in router mode) until SIGINT/SIGTERM or `stop`.
 
     The same JSON5 file works with a stock `zenohd -c FILE`.
@@ -38,7 +42,11 @@ def run_router(config: Path | None, listen: list[str], ready: threading.Event | 
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, lambda *_: stop.set())
     with zenoh.open(conf) as session:
-        locators = [str(loc) for loc in session.info.locators()] if hasattr(session.info, "locators") else listen
+        locators = (
+            [str(loc) for loc in session.info.locators()]
+            if hasattr(session.info, "locators")
+            else listen
+        )
         print(f"triplebus router {session.zid()} listening on {', '.join(locators)}", flush=True)
         if ready is not None:
             ready.set()
@@ -54,11 +62,24 @@ def _router(args: argparse.Namespace) -> int:
 
 
 def _peers(args: argparse.Namespace) -> int:
-    bus = BusConfig(mode=args.mode, connect=args.connect, listen=[] if args.mode == "client" else ["tcp/127.0.0.1:0"])
+    bus = BusConfig(
+        mode=args.mode,
+        connect=args.connect,
+        listen=[] if args.mode == "client" else ["tcp/127.0.0.1:0"],
+    )
     with Node(NodeConfig(role="cli", ns=args.ns, bus=bus, heartbeat_s=0)) as node:
         seen: dict[str, list[str]] = {}
         # Liveliness history arrives shortly after the session opens; wait for it, bounded.
-        for role in ("supervisor", "simplifier", "solver", "summarizer", "sim", "perception", "library", "recorder"):
+        for role in (
+            "supervisor",
+            "simplifier",
+            "solver",
+            "summarizer",
+            "sim",
+            "perception",
+            "library",
+            "recorder",
+        ):
             insts = node.wait_for_peers(role, 1, args.wait) if not seen else node.peers(role)
             if insts:
                 seen[role] = sorted(insts)
@@ -75,23 +96,43 @@ def _peers(args: argparse.Namespace) -> int:
 def add_bus_args(p: argparse.ArgumentParser) -> None:
     """Options every command that joins the bus as a client shares."""
     p.add_argument("--ns", default="default", help="deployment namespace (default: default)")
-    p.add_argument("--connect", nargs="+", default=["tcp/127.0.0.1:7447"], metavar="ENDPOINT",
-                   help="Zenoh endpoints to connect to (default: tcp/127.0.0.1:7447)")
-    p.add_argument("--mode", choices=["peer", "client"], default="peer",
-                   help="join as a peer (default) or as a client of a router")
+    p.add_argument(
+        "--connect",
+        nargs="+",
+        default=["tcp/127.0.0.1:7447"],
+        metavar="ENDPOINT",
+        help="Zenoh endpoints to connect to (default: tcp/127.0.0.1:7447)",
+    )
+    p.add_argument(
+        "--mode",
+        choices=["peer", "client"],
+        default="peer",
+        help="join as a peer (default) or as a client of a router",
+    )
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("router", help="run a Zenoh router (zenoh-python in router mode)",
-                       description="Run a Zenoh router from a JSON5 config "
-                       "(default deploy/configs/router.json5). A stock `zenohd -c FILE` works the same.")
+    p = sub.add_parser(
+        "router",
+        help="run a Zenoh router (zenoh-python in router mode)",
+        description="Run a Zenoh router from a JSON5 config "
+        "(default deploy/configs/router.json5). A stock `zenohd -c FILE` works the same.",
+    )
     p.add_argument("--config", type=Path, default=None, help="JSON5 router config")
-    p.add_argument("--listen", nargs="+", default=[], metavar="ENDPOINT",
-                   help="override listen endpoints, e.g. tcp/127.0.0.1:7447")
+    p.add_argument(
+        "--listen",
+        nargs="+",
+        default=[],
+        metavar="ENDPOINT",
+        help="override listen endpoints, e.g. tcp/127.0.0.1:7447",
+    )
     p.set_defaults(func=_router)
 
-    p = sub.add_parser("peers", help="list the live nodes of a deployment",
-                       description="List live triplebus nodes (from liveliness tokens).")
+    p = sub.add_parser(
+        "peers",
+        help="list the live nodes of a deployment",
+        description="List live triplebus nodes (from liveliness tokens).",
+    )
     add_bus_args(p)
     p.add_argument("--wait", type=float, default=2.0, help="seconds to wait for the first node")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -99,10 +140,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def register_bench(bench_sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = bench_sub.add_parser("bus", help="raw zenoh-python vs the typed runtime: latency and throughput",
-                             description="Cross-process round-trip latency (p50/p99) and one-way "
-                             "throughput of raw zenoh-python against the typed runtime, "
-                             "for 256 B and 4 KiB payloads.")
+    p = bench_sub.add_parser(
+        "bus",
+        help="raw zenoh-python vs the typed runtime: latency and throughput",
+        description="Cross-process round-trip latency (p50/p99) and one-way "
+        "throughput of raw zenoh-python against the typed runtime, "
+        "for 256 B and 4 KiB payloads.",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
     p.add_argument("--seconds", type=float, default=3.0, help="duration of each throughput run")
     p.add_argument("--pings", type=int, default=3000, help="round trips per latency run")

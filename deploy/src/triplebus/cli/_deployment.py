@@ -1,7 +1,8 @@
 """Start and stop a set of triplebus processes (what `demo`, `up` and `bench ldip` share).
 
 Every process is `python -c <call main> <package> --config FILE --set ...`: the same entry
-point as its `triplebus-<name>` console script, so a deployment can move any of them to another machine.
+point as its `triplebus-<name>` console script, so a deployment can move any of them to
+another machine.
 Peers meet at `hub`: the controlling process listens there itself; everyone else connects.
 """
 
@@ -20,7 +21,6 @@ from pathlib import Path
 from typing import IO
 
 import msgspec
-
 from triplebus.runtime import DEFAULT_HUB, BusConfig, ConfigError, Node, NodeConfig
 
 __all__ = [
@@ -114,7 +114,9 @@ def model_overrides(spec: str) -> list[str]:
 class Deployment:
     """Processes of one deployment; `stop()` (or leaving the `with`) ends all of them."""
 
-    def __init__(self, cfg: DeploymentConfig, extra_sets: dict[str, list[str]] | None = None) -> None:
+    def __init__(
+        self, cfg: DeploymentConfig, extra_sets: dict[str, list[str]] | None = None
+    ) -> None:
         self.cfg = cfg
         self.run_dir = Path(cfg.run_dir)
         self.log_dir = self.run_dir / "logs"
@@ -122,13 +124,19 @@ class Deployment:
         self.procs: list[tuple[str, subprocess.Popen[bytes], IO[bytes]]] = []
         for spec in cfg.processes:
             if spec.role not in MODULES:
-                raise ConfigError(f"$.processes: unknown role {spec.role!r}; roles: {sorted(MODULES)}")
+                raise ConfigError(
+                    f"$.processes: unknown role {spec.role!r}; roles: {sorted(MODULES)}"
+                )
 
     def _role_sets(self, role: str, index: int) -> list[str]:
         bus = json.dumps([self.cfg.hub])
         # node.role too: a partial [node] table must still name its role to validate.
-        sets = [f"node.role={role}", f"node.ns={self.cfg.ns}", f"node.bus.connect={bus}",
-                f"node.instance={role}-{index}"]
+        sets = [
+            f"node.role={role}",
+            f"node.ns={self.cfg.ns}",
+            f"node.bus.connect={bus}",
+            f"node.instance={role}-{index}",
+        ]
         data = self.run_dir / "data"
         if role == "recorder":
             sets.append(f"output_dir={self.run_dir}")
@@ -145,12 +153,22 @@ class Deployment:
                 args = [sys.executable, "-c", _LAUNCH, MODULES[spec.role]]
                 if spec.config:
                     args += ["--config", spec.config]
-                for s in [*self._role_sets(spec.role, i), *spec.set, *self.extra_sets.get(spec.role, [])]:
+                for s in [
+                    *self._role_sets(spec.role, i),
+                    *spec.set,
+                    *self.extra_sets.get(spec.role, []),
+                ]:
                     args += ["--set", s]
                 log = (self.log_dir / f"{spec.role}-{i}.log").open("wb")
-                proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=log,
-                                        stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                                        preexec_fn=_die_with_parent)
+                proc = subprocess.Popen(
+                    args,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    start_new_session=True,
+                    preexec_fn=_die_with_parent,
+                )
                 self.procs.append((f"{spec.role}-{i}", proc, log))
 
     def expected(self) -> dict[str, int]:
@@ -171,7 +189,9 @@ class Deployment:
         while True:
             dead = [(n, p.returncode) for n, p, _ in self.procs if p.poll() is not None]
             if dead:
-                raise RuntimeError(f"process(es) exited during start-up: {dead}; see {self.log_dir}")
+                raise RuntimeError(
+                    f"process(es) exited during start-up: {dead}; see {self.log_dir}"
+                )
             have = {r: len(node.peers(r)) for r in want}
             if on_progress is not None:
                 on_progress(sum(min(have[r], want[r]) for r in want), sum(want.values()))

@@ -11,7 +11,6 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-
 from triplebus.cli._bus import add_bus_args
 from triplebus.cli._deployment import (
     Deployment,
@@ -53,17 +52,22 @@ def _client(args: argparse.Namespace) -> Node:
     return Node(NodeConfig(role="cli", ns=args.ns, bus=bus, heartbeat_s=0))
 
 
-def submit(node: Node, instruction: str, *, task_id: str = "", timeout: float = 300.0,
-           **fields: Any) -> EpisodeResult:
+def submit(
+    node: Node, instruction: str, *, task_id: str = "", timeout: float = 300.0, **fields: Any
+) -> EpisodeResult:
     """Send one task to a supervisor and wait for its episode result.
 
     Raises:
         RequestError: no supervisor, or no answer in time.
     """
     header = node.header()
-    sub = TaskSubmission(header=msgspec.structs.replace(header, episode_id=f"ep-{header.msg_id}"),
-                         task_id=task_id or header.msg_id, instruction=instruction,
-                         timeout_s=timeout, **fields)
+    sub = TaskSubmission(
+        header=msgspec.structs.replace(header, episode_id=f"ep-{header.msg_id}"),
+        task_id=task_id or header.msg_id,
+        instruction=instruction,
+        timeout_s=timeout,
+        **fields,
+    )
     rep = node.request("supervisor", sub, timeout=timeout + 5, peer_wait=30.0)
     assert isinstance(rep, EpisodeResult)
     return rep
@@ -112,25 +116,42 @@ def _demo(args: argparse.Namespace) -> int:
     console = Console()
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = Path(args.out or f"runs/demo-{stamp}")
-    procs = [ProcSpec(role=r, count=args.workers if r == "sim" else 1)
-             for r in ("recorder", "sim", "library", "simplifier", "solver", "summarizer", "supervisor")]
+    procs = [
+        ProcSpec(role=r, count=args.workers if r == "sim" else 1)
+        for r in ("recorder", "sim", "library", "simplifier", "solver", "summarizer", "supervisor")
+    ]
     cfg = DeploymentConfig(ns="demo", hub=free_hub(), run_dir=str(run_dir), processes=procs)
     sets = _backend_sets(args)
-    backend = ", ".join(f"{r}={' '.join(s)}" for r, s in sets.items()) or "rules (offline, no model)"
-    console.print(f"[bold]triplebus demo[/] — peers on loopback ({cfg.hub}), pybullet headless, "
-                  f"LLM backend: {backend}")
+    backend = (
+        ", ".join(f"{r}={' '.join(s)}" for r, s in sets.items()) or "rules (offline, no model)"
+    )
+    console.print(
+        f"[bold]triplebus demo[/] — peers on loopback ({cfg.hub}), pybullet headless, "
+        f"LLM backend: {backend}"
+    )
     instructions = args.instruction or DEMO_INSTRUCTIONS
     dep = Deployment(cfg, sets)
     results: list[EpisodeResult] = []
     with dep.controller() as node:
         dep.start()
         try:
-            with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                          TimeElapsedColumn(), console=console, transient=True) as bar:
+            with Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=console,
+                transient=True,
+            ) as bar:
                 up = bar.add_task("starting processes", total=sum(dep.expected().values()))
                 dep.wait_ready(node, on_progress=lambda n, t: bar.update(up, completed=n, total=t))
-            with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                          TimeElapsedColumn(), console=console) as bar:
+            with Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeElapsedColumn(),
+                console=console,
+            ) as bar:
                 job = bar.add_task("episodes", total=len(instructions))
                 for i, text in enumerate(instructions):
                     bar.update(job, description=f"episode {i + 1}: {text[:48]}")
@@ -164,8 +185,14 @@ def _summary(results: list[EpisodeResult], console: Any) -> None:
         table.add_column(col, justify="right")
     for i, r in enumerate(results, 1):
         total = r.stage_latency_s.get("total", 0.0)
-        table.add_row(str(i), r.outcome, str(r.attempts), ", ".join(r.learned) or "—",
-                      f"{total * 1000:.0f}", f"{(total - r.llm_latency_s) * 1000:.0f}")
+        table.add_row(
+            str(i),
+            r.outcome,
+            str(r.attempts),
+            ", ".join(r.learned) or "—",
+            f"{total * 1000:.0f}",
+            f"{(total - r.llm_latency_s) * 1000:.0f}",
+        )
     console.print(table)
 
 
@@ -181,8 +208,10 @@ def _up(args: argparse.Namespace) -> int:
         dep.start()
         try:
             dep.wait_ready(node)
-            print(f"triplebus up: {dep.expected()} on {cfg.hub} (ns {cfg.ns}); logs in {dep.log_dir}",
-                  flush=True)
+            print(
+                f"triplebus up: {dep.expected()} on {cfg.hub} (ns {cfg.ns}); logs in {dep.log_dir}",
+                flush=True,
+            )
             while not stop.wait(1.0):
                 dead = [n for n, p, _ in dep.procs if p.poll() is not None]
                 if dead:
@@ -197,8 +226,13 @@ def _submit(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     with _client(args) as node:
-        res = submit(node, args.instruction, timeout=args.timeout, scene=args.scene,
-                     perception=args.perception)
+        res = submit(
+            node,
+            args.instruction,
+            timeout=args.timeout,
+            scene=args.scene,
+            perception=args.perception,
+        )
     if args.json:
         print(msgspec.json.encode(res).decode())
     else:
@@ -207,8 +241,13 @@ def _submit(args: argparse.Namespace) -> int:
 
 
 def _swap(args: argparse.Namespace) -> int:
-    model = ModelConfig(backend=args.backend, model=args.model, base_url=args.base_url or "",
-                        temperature=args.temperature, max_tokens=args.max_tokens)
+    model = ModelConfig(
+        backend=args.backend,
+        model=args.model,
+        base_url=args.base_url or "",
+        temperature=args.temperature,
+        max_tokens=args.max_tokens,
+    )
     with _client(args) as node:
         targets = [args.instance] if args.instance else node.wait_for_peers(args.role, 1, args.wait)
         if not targets:
@@ -222,20 +261,27 @@ def _swap(args: argparse.Namespace) -> int:
             if all(t in acks for t in targets):
                 done.set()
 
-        node.subscribe(topics.Topic(f"triplebus/{args.ns}/control/{args.role}/*/ack", RoleConfigAck), on_ack)
+        node.subscribe(
+            topics.Topic(f"triplebus/{args.ns}/control/{args.role}/*/ack", RoleConfigAck), on_ack
+        )
         time.sleep(0.3)  # the ack subscription reaches the roles before the control message
-        node.publish(topics.control(args.ns, args.role),
-                     RoleConfig(header=node.header(), role=args.role, instance=args.instance or "",
-                                model=model))
+        node.publish(
+            topics.control(args.ns, args.role),
+            RoleConfig(
+                header=node.header(), role=args.role, instance=args.instance or "", model=model
+            ),
+        )
         done.wait(args.wait)
     for t in targets:
         ack = acks.get(t)
         if ack is None:
             print(f"{args.role}/{t}: no acknowledgement within {args.wait} s", file=sys.stderr)
         else:
-            print(f"{args.role}/{t}: {ack.previous.backend}:{ack.previous.model} -> "
-                  f"{ack.current.backend}:{ack.current.model} "
-                  f"({ack.in_flight_on_previous} request(s) finishing on the old model)")
+            print(
+                f"{args.role}/{t}: {ack.previous.backend}:{ack.previous.model} -> "
+                f"{ack.current.backend}:{ack.current.model} "
+                f"({ack.in_flight_on_previous} request(s) finishing on the old model)"
+            )
     return 0 if all(t in acks for t in targets) else 1
 
 
@@ -243,8 +289,10 @@ def _drain(args: argparse.Namespace) -> int:
     with _client(args) as node:
         node.wait_for_peers(args.role, 1, 5)
         time.sleep(0.3)
-        node.publish(topics.control(args.ns, args.role),
-                     Drain(header=node.header(), role=args.role, instance=args.instance))
+        node.publish(
+            topics.control(args.ns, args.role),
+            Drain(header=node.header(), role=args.role, instance=args.instance),
+        )
         deadline = time.monotonic() + args.wait
         while args.instance in node.peers(args.role) and time.monotonic() < deadline:
             time.sleep(0.1)
@@ -254,10 +302,13 @@ def _drain(args: argparse.Namespace) -> int:
 
 
 def register_bench(bench_sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = bench_sub.add_parser("pipeline", help="per-stage episode latency with LLM time excluded",
-                             description="Per-stage latency of real episodes through all processes "
-                             "(rules backend; LLM time subtracted), non-LLM overhead per episode, and "
-                             "retrieval latency on a 1,000-demonstration library.")
+    p = bench_sub.add_parser(
+        "pipeline",
+        help="per-stage episode latency with LLM time excluded",
+        description="Per-stage latency of real episodes through all processes "
+        "(rules backend; LLM time subtracted), non-LLM overhead per episode, and "
+        "retrieval latency on a 1,000-demonstration library.",
+    )
     p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--demos", type=int, default=1000, help="library size for the retrieval figure")
     p.add_argument("--out", default="", help="run directory (default runs/bench-pipeline-<time>)")
@@ -272,28 +323,45 @@ def register_bench(bench_sub: argparse._SubParsersAction) -> None:  # type: igno
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    p = sub.add_parser("demo", help="run the end-to-end demo on the embedded default",
-                       description="Start recorder, sim, library and the four roles as separate "
-                       "processes (peers on loopback, pybullet headless, MCAP to a local file, the "
-                       "offline `rules` backend unless --backend says otherwise), run a handful of "
-                       "LDIP-style instructions end to end, and stop everything.")
+    p = sub.add_parser(
+        "demo",
+        help="run the end-to-end demo on the embedded default",
+        description="Start recorder, sim, library and the four roles as separate "
+        "processes (peers on loopback, pybullet headless, MCAP to a local file, the "
+        "offline `rules` backend unless --backend says otherwise), run a handful of "
+        "LDIP-style instructions end to end, and stop everything.",
+    )
     p.add_argument("--workers", type=int, default=2, help="sim workers (default 2)")
     p.add_argument("--out", default="", help="run directory (default runs/demo-<time>)")
-    p.add_argument("--instruction", action="append", help="an instruction to run instead of the built-in ones (repeatable)")
-    p.add_argument("--backend", action="append", metavar="[ROLE=]SPEC",
-                   help="rules | replay:FILE.mcap | openai:MODEL@URL, for all LLM roles or ROLE=SPEC")
+    p.add_argument(
+        "--instruction",
+        action="append",
+        help="an instruction to run instead of the built-in ones (repeatable)",
+    )
+    p.add_argument(
+        "--backend",
+        action="append",
+        metavar="[ROLE=]SPEC",
+        help="rules | replay:FILE.mcap | openai:MODEL@URL, for all LLM roles or ROLE=SPEC",
+    )
     p.add_argument("--timeout", type=float, default=180.0, help="seconds per episode")
     p.set_defaults(func=_demo)
 
-    p = sub.add_parser("up", help="run a long-lived deployment from a TOML file",
-                       description="Start the processes a DeploymentConfig TOML lists and keep "
-                       "them running until Ctrl-C (see deploy/configs/up.toml).")
+    p = sub.add_parser(
+        "up",
+        help="run a long-lived deployment from a TOML file",
+        description="Start the processes a DeploymentConfig TOML lists and keep "
+        "them running until Ctrl-C (see deploy/configs/up.toml).",
+    )
     p.add_argument("config", type=Path, help="deployment TOML")
     p.add_argument("--backend", action="append", metavar="[ROLE=]SPEC", help="as for demo")
     p.set_defaults(func=_up)
 
-    p = sub.add_parser("submit", help="send one instruction and print its outcome",
-                       description="Submit one instruction to a running deployment.")
+    p = sub.add_parser(
+        "submit",
+        help="send one instruction and print its outcome",
+        description="Submit one instruction to a running deployment.",
+    )
     p.add_argument("instruction")
     add_bus_args(p)
     p.add_argument("--scene", default="observable", help="observable | partial")
@@ -302,9 +370,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--json", action="store_true", help="print the EpisodeResult as JSON")
     p.set_defaults(func=_submit)
 
-    p = sub.add_parser("swap", help="change one role's model while the system runs",
-                       description="Hot-swap a role's model: in-flight requests finish on the old "
-                       "model, later ones use the new one; each instance acknowledges.")
+    p = sub.add_parser(
+        "swap",
+        help="change one role's model while the system runs",
+        description="Hot-swap a role's model: in-flight requests finish on the old "
+        "model, later ones use the new one; each instance acknowledges.",
+    )
     p.add_argument("role", choices=LLM_ROLES)
     p.add_argument("--model", required=True)
     p.add_argument("--backend", default="openai", choices=["openai", "rules", "replay"])
@@ -316,9 +387,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     add_bus_args(p)
     p.set_defaults(func=_swap)
 
-    p = sub.add_parser("drain", help="let one instance finish its requests and leave",
-                       description="Drain an instance: it takes no new requests, finishes those "
-                       "in flight, then exits. Start its replacement first.")
+    p = sub.add_parser(
+        "drain",
+        help="let one instance finish its requests and leave",
+        description="Drain an instance: it takes no new requests, finishes those "
+        "in flight, then exits. Start its replacement first.",
+    )
     p.add_argument("role", choices=LLM_ROLES)
     p.add_argument("instance")
     p.add_argument("--wait", type=float, default=60.0)

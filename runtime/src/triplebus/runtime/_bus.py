@@ -111,6 +111,7 @@ class PeerTable:
     def __init__(self) -> None:
         self._lock = threading.Condition()
         self._alive: dict[str, dict[str, None]] = {}
+        self._draining: set[tuple[str, str]] = set()
         self._callbacks: list[PeerCallback] = []
         self._rr = itertools.count()
 
@@ -123,6 +124,7 @@ class PeerTable:
                 insts[instance] = None
             else:
                 insts.pop(instance, None)
+                self._draining.discard((role, instance))
             self._lock.notify_all()
             callbacks = list(self._callbacks)
         if changed:
@@ -157,13 +159,33 @@ class PeerTable:
                 self._lock.wait(left)
             return list(self._alive.get(role, ()))
 
-    def pick(self, role: str, exclude: set[str]) -> str | None:
-        """Round-robin over live instances not in `exclude`."""
+    def mark_draining(self, role: str, instance: str) -> None:
+        """The instance refused a request as draining: pick it no more until it leaves."""
         with self._lock:
-            candidates = [i for i in self._alive.get(role, ()) if i not in exclude]
-            if not candidates:
-                return None
-            return candidates[next(self._rr) % len(candidates)]
+            if instance in self._alive.get(role, ()):
+                self._draining.add((role, instance))
+
+    def _pick_locked(self, role: str, exclude: set[str]) -> str | None:
+        candidates = [
+            i
+            for i in self._alive.get(role, ())
+            if i not in exclude and (role, i) not in self._draining
+        ]
+        if not candidates:
+            return None
+        return candidates[next(self._rr) % len(candidates)]
+
+    def pick(self, role: str, exclude: set[str], timeout: float = 0.0) -> str | None:
+        """Round-robin over live instances not in `exclude` and not draining; waits up to
+        `timeout` for one to appear."""
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            while True:
+                inst = self._pick_locked(role, exclude)
+                left = deadline - time.monotonic()
+                if inst is not None or left <= 0:
+                    return inst
+                self._lock.wait(left)
 
 
 class Pending:

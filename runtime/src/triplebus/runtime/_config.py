@@ -12,7 +12,6 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 import msgspec
-
 from triplebus.runtime.errors import ConfigError
 
 __all__ = [
@@ -96,7 +95,11 @@ def zenoh_config(bus: BusConfig) -> Any:
     import zenoh
 
     try:
-        conf = zenoh.Config.from_file(bus.zenoh_config_file) if bus.zenoh_config_file else zenoh.Config()
+        conf = (
+            zenoh.Config.from_file(bus.zenoh_config_file)
+            if bus.zenoh_config_file
+            else zenoh.Config()
+        )
         _set(conf, "mode", bus.mode)
         _set(conf, "scouting/multicast/enabled", bus.multicast_scouting)
         _set(conf, "scouting/gossip/enabled", bus.gossip)

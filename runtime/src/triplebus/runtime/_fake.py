@@ -13,7 +13,6 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any
 
 import msgspec
-
 from triplebus.runtime._bus import (
     Handler,
     HeaderFactory,
@@ -249,7 +248,11 @@ class FakeBus:
     ) -> Message:
         if role not in self._reply_roles:
             self._reply_roles.add(role)
-            self.subscribe(topics.rpc_reply_pattern(self.ns, role), self._pending.resolve)
+
+            def resolve(reply: Message) -> None:
+                self._pending.resolve(reply)
+
+            self.subscribe(topics.rpc_reply_pattern(self.ns, role), resolve)
         tried: set[str] = set()
         for attempt in range(failover + 1):
             inst = instance or self._peers.pick(role, tried)
@@ -268,6 +271,8 @@ class FakeBus:
                     raise
                 continue
             if isinstance(reply, RpcError):
+                if reply.error_kind == "Draining":
+                    self._peers.mark_draining(role, inst)
                 if reply.error_kind == "Draining" and instance is None and attempt < failover:
                     tried.add(inst)
                     continue

@@ -23,7 +23,6 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any
 
 import msgspec
-
 from triplebus.runtime._bus import (
     Handler,
     HeaderFactory,
@@ -217,8 +216,16 @@ class Node:
             self._state = "ready"
 
     def drain(self) -> None:
-        """Stop taking new requests: withdraw the token, refuse new requests as retryable."""
+        """Stop taking new requests: they are refused as retryable `Draining` errors, and a
+        requester that gets one stops choosing this instance.
+
+        The liveliness token stays until `close()`: withdrawing it would look like death to
+        requesters, which would re-send the in-flight requests elsewhere and get them
+        answered twice.
+        """
         self._state = "draining"
+
+    def _withdraw(self) -> None:
         if self._token is not None:
             import zenoh
 
@@ -261,7 +268,7 @@ class Node:
             self._closed = True
         self._state = "stopping"
         self._stop.set()
-        self.drain()
+        self._withdraw()
         if self._heartbeat is not None and threading.current_thread() is not self._heartbeat:
             self._heartbeat.join(_JOIN_TIMEOUT_S)
         with self._sub_lock:
@@ -278,7 +285,7 @@ class Node:
         import zenoh
 
         with contextlib.suppress(zenoh.ZError):
-            self._session.close()
+            self._session.close()  # type: ignore[no-untyped-call]  # zenoh ships no annotation
         with contextlib.suppress(ValueError):
             atexit.unregister(self.close)
 
@@ -564,6 +571,8 @@ class Node:
                 self._report("failover", f"{role}/{inst} died on {rid}; trying another", "info")
                 continue
             if isinstance(reply, RpcError):
+                if reply.error_kind == "Draining":
+                    self._peers.mark_draining(role, inst)
                 if reply.error_kind == "Draining" and instance is None and attempt < failover:
                     tried.add(inst)
                     attempt += 1
@@ -572,12 +581,7 @@ class Node:
             return reply
 
     def _pick(self, role: str, tried: set[str], peer_wait: float) -> str:
-        inst = self._peers.pick(role, tried)
-        if inst is None:
-            deadline = time.monotonic() + peer_wait
-            while inst is None and time.monotonic() < deadline:
-                self._peers.wait(role, len(tried) + 1, deadline - time.monotonic())
-                inst = self._peers.pick(role, tried)
+        inst = self._peers.pick(role, tried, timeout=peer_wait)
         if inst is None:
             raise NoPeer(role, peer_wait)
         return inst

@@ -13,7 +13,6 @@ from collections.abc import Iterable, Mapping
 from typing import Any, Literal
 
 import msgspec
-
 from triplebus.schemas import Goal, WorldState
 
 __all__ = [
@@ -63,7 +62,7 @@ def parse_goal(goal_pos: str | Mapping[str, Any], names: Mapping[str, str] | Non
         for k, v in raw.items()
         if k.endswith("_goal")
     }
-    return Goal(gripper_pos=gripper, gripper_state=state, objects=objects)  # type: ignore[arg-type]
+    return Goal(gripper_pos=gripper, gripper_state=state, objects=objects)
 
 
 def goal_from_state(state: WorldState, blocks: Iterable[str] | None = None) -> Goal:

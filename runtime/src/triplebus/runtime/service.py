@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
 import msgspec
-
 from triplebus.runtime._bus import Handler
 from triplebus.runtime._config import NodeConfig, load_config
 from triplebus.runtime._node import Node
@@ -45,7 +44,8 @@ C = TypeVar("C", bound="HasNode")
 
 
 class HasNode(Protocol):
-    node: NodeConfig
+    @property
+    def node(self) -> NodeConfig: ...
 
 
 def _default_secrets() -> Any:
@@ -70,8 +70,13 @@ def parse_service_args(prog: str, argv: Sequence[str] | None) -> argparse.Namesp
     """`--config FILE.toml` and repeatable `--set dotted.path=value` overrides."""
     p = argparse.ArgumentParser(prog=prog, description=f"Run one {prog} process on the bus.")
     p.add_argument("--config", type=Path, default=None, help="TOML config (default: built-in)")
-    p.add_argument("--set", action="append", default=[], metavar="PATH=VALUE",
-                   help="override a config value, e.g. --set node.ns=lab (repeatable)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="PATH=VALUE",
+        help="override a config value, e.g. --set node.ns=lab (repeatable)",
+    )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     return p.parse_args(argv)
 
@@ -90,8 +95,11 @@ def run_service(
     announce itself as a sim.
     """
     args = parse_service_args(prog, argv)
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
-                        format=f"%(asctime)s {role} %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=args.log_level.upper(),
+        stream=sys.stderr,
+        format=f"%(asctime)s {role} %(levelname)s %(name)s: %(message)s",
+    )
     try:
         cfg = load_config(config_type, args.config, [f"node.role={role}", *args.set])
     except TriplebusError as exc:
@@ -135,7 +143,9 @@ class LLMRole:
             cfg.model,
             role=role,
             on_exchange=self._publish_exchange,
-            secrets=LLMSecrets(api_key=cfg.api_key, env_file=cfg.env_file, api_key_var=cfg.api_key_var),
+            secrets=LLMSecrets(
+                api_key=cfg.api_key, env_file=cfg.env_file, api_key_var=cfg.api_key_var
+            ),
             prompt_version=cfg.prompt_version,
         )
         self.prompt_version = cfg.prompt_version
@@ -148,7 +158,9 @@ class LLMRole:
 
     def _publish_exchange(self, rec: Any) -> None:
         parent = rec.request
-        header = self.node.header(parent=parent) if isinstance(parent, Message) else self.node.header()
+        header = (
+            self.node.header(parent=parent) if isinstance(parent, Message) else self.node.header()
+        )
         self.node.publish(self._llm_topic, rec.to_message(header))
 
     def _leave_when_idle(self) -> None:
@@ -159,12 +171,19 @@ class LLMRole:
 
     def _on_control(self, msg: Message) -> None:
         match msg:
-            case RoleConfig(role=r, instance=inst, model=model) if r == self.role and inst in ("", self.node.instance):
+            case RoleConfig(role=r, instance=inst, model=model) if r == self.role and inst in (
+                "",
+                self.node.instance,
+            ):
                 with self._swap_lock:
                     try:
                         result = self.client.swap_detailed(model)
                     except TriplebusError as exc:
-                        self.node._report("swap_failed", f"swap to {model.backend}:{model.model} failed: {exc}", "error")
+                        self.node._report(
+                            "swap_failed",
+                            f"swap to {model.backend}:{model.model} failed: {exc}",
+                            "error",
+                        )
                         return
                 self.node.publish(
                     self._ack_topic,

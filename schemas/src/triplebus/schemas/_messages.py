@@ -78,7 +78,9 @@ class Header(msgspec.Struct, frozen=True, kw_only=True):
     v: int = SCHEMA_VERSION
 
 
-class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="type", tag=True, omit_defaults=True):
+class Message(
+    msgspec.Struct, frozen=True, kw_only=True, tag_field="type", tag=True, omit_defaults=True
+):
     """Base of every wire message: tagged by class name in the `type` field.
 
     Fields equal to their defaults are left out of the JSON (smaller, faster messages); the

@@ -6,7 +6,6 @@ import functools
 from typing import Any
 
 import msgspec
-
 from triplebus.schemas import _messages as m
 
 __all__ = ["all_message_types", "json_schema", "schema_name"]

@@ -28,8 +28,8 @@ from triplebus.schemas import _messages as m
 
 __all__ = [
     "PREFIX",
-    "RPC",
     "ROLES",
+    "RPC",
     "Topic",
     "alive",
     "alive_pattern",
@@ -113,7 +113,9 @@ def _rpc(role: str) -> tuple[Any, Any]:
     try:
         return RPC[role]
     except KeyError:
-        raise ValueError(f"role {role!r} serves no requests; roles that do: {sorted(RPC)}") from None
+        raise ValueError(
+            f"role {role!r} serves no requests; roles that do: {sorted(RPC)}"
+        ) from None
 
 
 def rpc_request(ns: str, role: str, instance: str) -> Topic:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from triplebus.runtime import Bus, Node
+from triplebus.runtime import Bus, Handler, Node
 from triplebus.runtime.llm import LLMClient, parse_simplifier
 from triplebus.runtime.service import LLMRole, LLMRoleConfig, run_service
 from triplebus.schemas import SimplifyRequest, SimplifyResult
@@ -42,11 +42,11 @@ class Simplifier:
         )
 
 
-def _build(cfg: SimplifierConfig, node: Node) -> object:
+def _build(cfg: SimplifierConfig, node: Node) -> Handler:
     role = LLMRole(node, cfg, "simplifier")
     return Simplifier(node, role.client, cfg.prompt_version).handle
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """`triplebus-simplifier --config FILE.toml [--set path=value ...]`."""
-    return run_service("triplebus-simplifier", "simplifier", SimplifierConfig, _build, argv)  # type: ignore[arg-type]
+    return run_service("triplebus-simplifier", "simplifier", SimplifierConfig, _build, argv)

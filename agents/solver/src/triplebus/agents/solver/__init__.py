@@ -10,8 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import msgspec
-
-from triplebus.runtime import Bus, Node
+from triplebus.runtime import Bus, Handler, Node
 from triplebus.runtime.codecheck import check_code
 from triplebus.runtime.llm import BUILTIN_APIS, LLMClient, parse_solver
 from triplebus.runtime.service import LLMRole, LLMRoleConfig, run_service
@@ -65,11 +64,11 @@ class Solver:
         )
 
 
-def _build(cfg: SolverConfig, node: Node) -> object:
+def _build(cfg: SolverConfig, node: Node) -> Handler:
     role = LLMRole(node, cfg, "solver")
     return Solver(node, role.client, cfg.prompt_version, cfg.check_attempts).handle
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """`triplebus-solver --config FILE.toml [--set path=value ...]`."""
-    return run_service("triplebus-solver", "solver", SolverConfig, _build, argv)  # type: ignore[arg-type]
+    return run_service("triplebus-solver", "solver", SolverConfig, _build, argv)

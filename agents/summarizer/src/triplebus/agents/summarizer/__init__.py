@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from triplebus.runtime import Bus, Node
+from triplebus.runtime import Bus, Handler, Node
 from triplebus.runtime.llm import LLMClient, parse_critic, parse_summarizer
 from triplebus.runtime.service import LLMRole, LLMRoleConfig, run_service
 from triplebus.schemas import (
@@ -38,9 +38,12 @@ class Summarizer:
             case CritiqueRequest():
                 reply = self.client.ask(req, role="critic", version=self.prompt_version)
                 verdict = parse_critic(reply.text)
-                return CritiqueResult(header=self.bus.header(parent=req), accept=verdict.accept,
-                                      reason=verdict.reason)
-        raise TypeError(f"the summarizer answers SummarizeRequest or CritiqueRequest, not {type(req).__name__}")
+                return CritiqueResult(
+                    header=self.bus.header(parent=req), accept=verdict.accept, reason=verdict.reason
+                )
+        raise TypeError(
+            f"the summarizer answers SummarizeRequest or CritiqueRequest, not {type(req).__name__}"
+        )
 
     def _summarize(self, req: SummarizeRequest) -> SkillProposal:
         reply = self.client.ask(req, version=self.prompt_version)
@@ -54,11 +57,11 @@ class Summarizer:
         )
 
 
-def _build(cfg: SummarizerConfig, node: Node) -> object:
+def _build(cfg: SummarizerConfig, node: Node) -> Handler:
     role = LLMRole(node, cfg, "summarizer")
     return Summarizer(node, role.client, cfg.prompt_version).handle
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """`triplebus-summarizer --config FILE.toml [--set path=value ...]`."""
-    return run_service("triplebus-summarizer", "summarizer", SummarizerConfig, _build, argv)  # type: ignore[arg-type]
+    return run_service("triplebus-summarizer", "summarizer", SummarizerConfig, _build, argv)

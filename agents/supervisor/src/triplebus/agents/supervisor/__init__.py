@@ -13,16 +13,16 @@ from triplebus.agents.supervisor._episode import (
     Supervisor,
     SupervisorConfig,
 )
-from triplebus.runtime import Node
+from triplebus.runtime import Handler, Node
 from triplebus.runtime.service import run_service
 
 __all__ = ["METHODS", "Method", "StageTimeouts", "Supervisor", "SupervisorConfig", "main"]
 
 
-def _build(cfg: SupervisorConfig, node: Node) -> object:
+def _build(cfg: SupervisorConfig, node: Node) -> Handler:
     return Supervisor(node, cfg).handle
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """`triplebus-supervisor --config FILE.toml [--set path=value ...]`."""
-    return run_service("triplebus-supervisor", "supervisor", SupervisorConfig, _build, argv)  # type: ignore[arg-type]
+    return run_service("triplebus-supervisor", "supervisor", SupervisorConfig, _build, argv)

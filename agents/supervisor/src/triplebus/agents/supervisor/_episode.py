@@ -13,7 +13,6 @@ from collections import defaultdict
 from typing import Any, Literal
 
 import msgspec
-
 from triplebus.runtime import Bus, NodeConfig, RequestError, TriplebusError
 from triplebus.runtime.codecheck import check_api_source, check_code
 from triplebus.runtime.llm import BUILTIN_APIS
@@ -72,14 +71,27 @@ METHODS: dict[str, Method] = {
     "no-feedback": Method(feedback=False),
     # Baselines of the paper as pipeline configurations. The solver prompt is selected by
     # version (`prompts/solver.<version>.md`); a benchmark deployment sets it per method.
-    "cfr": Method(simplify=False, retrieve=False, feedback=False, summarize=False,
-                  solver_prompt="cfr",
-                  description="CFR-style: one solver call with chain-of-thought, one attempt"),
-    "fltrnn": Method(retrieve=False, feedback=False, summarize=False, solver_prompt="fltrnn",
-                     description="FLTRNN-style: decomposition, then a rule-guided solver prompt"),
-    "voyager": Method(simplify=False, solver_prompt="voyager",
-                      description="VOYAGER-style: skill library, iterative prompting with "
-                      "execution feedback, new skills summarized"),
+    "cfr": Method(
+        simplify=False,
+        retrieve=False,
+        feedback=False,
+        summarize=False,
+        solver_prompt="cfr",
+        description="CFR-style: one solver call with chain-of-thought, one attempt",
+    ),
+    "fltrnn": Method(
+        retrieve=False,
+        feedback=False,
+        summarize=False,
+        solver_prompt="fltrnn",
+        description="FLTRNN-style: decomposition, then a rule-guided solver prompt",
+    ),
+    "voyager": Method(
+        simplify=False,
+        solver_prompt="voyager",
+        description="VOYAGER-style: skill library, iterative prompting with "
+        "execution feedback, new skills summarized",
+    ),
 }
 
 
@@ -181,18 +193,28 @@ class Supervisor:
             with self._llm_lock:
                 self._llm_latency[ex.header.episode_id] += ex.latency_s
 
-    def _ask(self, ep: _Episode, stage: str, role: str, msg: Message, timeout: float,
-             instance: str | None = None) -> Message:
+    def _ask(
+        self,
+        ep: _Episode,
+        stage: str,
+        role: str,
+        msg: Message,
+        timeout: float,
+        instance: str | None = None,
+    ) -> Message:
         """One stage request, timed, bounded by the episode's remaining time."""
         left = ep.left()
         if left <= 0:
             raise _Abort("timeout", f"episode exceeded {ep.sub.timeout_s} s before {stage}")
         t0 = time.monotonic()
         try:
-            reply = self.bus.request(role, msg, timeout=min(timeout, left), instance=instance,
-                                     failover=self.cfg.failover)
+            reply = self.bus.request(
+                role, msg, timeout=min(timeout, left), instance=instance, failover=self.cfg.failover
+            )
         except RequestError as exc:
-            raise _Abort("timeout" if "no reply" in str(exc) else "error", f"{stage}: {exc}") from exc
+            raise _Abort(
+                "timeout" if "no reply" in str(exc) else "error", f"{stage}: {exc}"
+            ) from exc
         finally:
             ep.stages[stage] += time.monotonic() - t0
         ep.last = reply
@@ -253,17 +275,30 @@ class Supervisor:
         perception."""
         sub, t = ep.sub, self.cfg.timeouts
         if sub.perception or self.cfg.perception:
-            frame = self._ask(ep, "observe", "sim",
-                              RenderRequest(header=self._h(ep), scene=sub.scene,
-                                            layout_seed=sub.layout_seed), t.observe)
+            frame = self._ask(
+                ep,
+                "observe",
+                "sim",
+                RenderRequest(header=self._h(ep), scene=sub.scene, layout_seed=sub.layout_seed),
+                t.observe,
+            )
             if not isinstance(frame, CameraFrame):
                 raise _Abort("error", f"sim answered {type(frame).__name__} to RenderRequest")
-            obs = self._ask(ep, "perceive", "perception",
-                            PerceiveRequest(header=self._h(ep), frame=frame, scene=sub.scene), t.perceive)
+            obs = self._ask(
+                ep,
+                "perceive",
+                "perception",
+                PerceiveRequest(header=self._h(ep), frame=frame, scene=sub.scene),
+                t.perceive,
+            )
         else:
-            obs = self._ask(ep, "observe", "sim",
-                            ResetRequest(header=self._h(ep), scene=sub.scene, layout_seed=sub.layout_seed),
-                            t.observe)
+            obs = self._ask(
+                ep,
+                "observe",
+                "sim",
+                ResetRequest(header=self._h(ep), scene=sub.scene, layout_seed=sub.layout_seed),
+                t.observe,
+            )
         if not isinstance(obs, SceneObservation):
             raise _Abort("error", f"expected a SceneObservation, got {type(obs).__name__}")
         return obs
@@ -286,25 +321,49 @@ class Supervisor:
         ep.library_version = res.library_version
         return list(res.demos), [a for a in res.apis if not a.builtin]
 
-    def _solve_and_execute(self, ep: _Episode, scene: SceneObservation, demos: list[Any],
-                           apis: list[ApiDef], method: Method) -> None:
+    def _solve_and_execute(
+        self,
+        ep: _Episode,
+        scene: SceneObservation,
+        demos: list[Any],
+        apis: list[ApiDef],
+        method: Method,
+    ) -> None:
         t = self.cfg.timeouts
         attempts = self.cfg.max_attempts if method.feedback else 1
         previous, feedback = "", ""
         for attempt in range(1, attempts + 1):
             ep.attempts = attempt
-            req = SolveRequest(header=self._h(ep), instruction=ep.sub.instruction, tasks=ep.tasks,
-                               scene=scene, demos=demos, apis=apis, attempt=attempt,
-                               previous_code=previous, feedback=feedback,
-                               prompt_version=method.solver_prompt)
+            req = SolveRequest(
+                header=self._h(ep),
+                instruction=ep.sub.instruction,
+                tasks=ep.tasks,
+                scene=scene,
+                demos=demos,
+                apis=apis,
+                attempt=attempt,
+                previous_code=previous,
+                feedback=feedback,
+                prompt_version=method.solver_prompt,
+            )
             sol = self._ask(ep, "solve", "solver", req, t.solve)
             assert isinstance(sol, SolveResult)
             ep.models["solver"] = sol.model
             ep.code = sol.code
-            exe = self._ask(ep, "execute", "sim",
-                            ExecuteRequest(header=self._h(ep), code=sol.code, scene=ep.sub.scene,
-                                           apis=apis, layout_seed=ep.sub.layout_seed,
-                                           timeout_s=t.execute), t.execute + 10)
+            exe = self._ask(
+                ep,
+                "execute",
+                "sim",
+                ExecuteRequest(
+                    header=self._h(ep),
+                    code=sol.code,
+                    scene=ep.sub.scene,
+                    apis=apis,
+                    layout_seed=ep.sub.layout_seed,
+                    timeout_s=t.execute,
+                ),
+                t.execute + 10,
+            )
             assert isinstance(exe, ExecuteResult)
             ep.exe = exe
             ep.stages["sim_policy"] += exe.wall_time_s  # the policy itself, inside "execute"
@@ -338,9 +397,19 @@ class Supervisor:
     def _learn(self, ep: _Episode, apis: list[ApiDef]) -> None:
         t = self.cfg.timeouts
         try:
-            prop = self._ask(ep, "summarize", "summarizer",
-                             SummarizeRequest(header=self._h(ep), instruction=ep.sub.instruction,
-                                              tasks=ep.tasks, code=ep.code, apis=apis), t.summarize)
+            prop = self._ask(
+                ep,
+                "summarize",
+                "summarizer",
+                SummarizeRequest(
+                    header=self._h(ep),
+                    instruction=ep.sub.instruction,
+                    tasks=ep.tasks,
+                    code=ep.code,
+                    apis=apis,
+                ),
+                t.summarize,
+            )
         except _Abort as exc:  # learning is best effort: the episode's outcome stands
             log.warning("summary stage failed: %s", exc.error)
             return
@@ -353,9 +422,18 @@ class Supervisor:
         if not verdict.accepted:
             return
         try:
-            upd = self._ask(ep, "learn", "library",
-                            LibraryAppend(header=self._h(ep), api=prop.api, demo=prop.demo,
-                                          delete_similar=self.cfg.delete_similar), t.learn)
+            upd = self._ask(
+                ep,
+                "learn",
+                "library",
+                LibraryAppend(
+                    header=self._h(ep),
+                    api=prop.api,
+                    demo=prop.demo,
+                    delete_similar=self.cfg.delete_similar,
+                ),
+                t.learn,
+            )
         except _Abort as exc:
             log.warning("library refused the skill: %s", exc.error)
             return
@@ -385,24 +463,43 @@ class Supervisor:
         if all(checks.values()) and original is not None:
             checks["reproduces"] = self._reproduces(ep, demo.code, [*apis, api], original, reasons)
         if all(checks.values()) and self.cfg.critic:
-            res = self._ask(ep, "verify", "summarizer",
-                            CritiqueRequest(header=self._h(ep), proposal=prop, original_code=ep.code),
-                            self.cfg.timeouts.critic)
+            res = self._ask(
+                ep,
+                "verify",
+                "summarizer",
+                CritiqueRequest(header=self._h(ep), proposal=prop, original_code=ep.code),
+                self.cfg.timeouts.critic,
+            )
             assert isinstance(res, CritiqueResult)
             checks["critic"] = res.accept
             if not res.accept:
                 reasons.append(f"critic: {res.reason}")
         accepted = bool(checks) and all(checks.values()) and "reproduces" in checks
-        return SkillVerdict(header=self._h(ep), proposal_id=prop.header.msg_id, accepted=accepted,
-                            checks=checks, reasons=reasons)
+        return SkillVerdict(
+            header=self._h(ep),
+            proposal_id=prop.header.msg_id,
+            accepted=accepted,
+            checks=checks,
+            reasons=reasons,
+        )
 
-    def _reproduces(self, ep: _Episode, code: str, apis: list[ApiDef], original: WorldState,
-                    reasons: list[str]) -> bool:
+    def _reproduces(
+        self, ep: _Episode, code: str, apis: list[ApiDef], original: WorldState, reasons: list[str]
+    ) -> bool:
         try:
-            res = self._ask(ep, "verify", "sim",
-                            ExecuteRequest(header=self._h(ep), code=code, scene=ep.sub.scene, apis=apis,
-                                           layout_seed=ep.sub.layout_seed),
-                            self.cfg.timeouts.execute)
+            res = self._ask(
+                ep,
+                "verify",
+                "sim",
+                ExecuteRequest(
+                    header=self._h(ep),
+                    code=code,
+                    scene=ep.sub.scene,
+                    apis=apis,
+                    layout_seed=ep.sub.layout_seed,
+                ),
+                self.cfg.timeouts.execute,
+            )
         except _Abort as exc:
             reasons.append(f"re-execution: {exc.error}")
             return False

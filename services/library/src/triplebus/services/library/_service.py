@@ -77,7 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_service(
         "triplebus-library",
         "library",
-        LibraryConfig,  # type: ignore[type-var]
+        LibraryConfig,
         lambda cfg, node: build_handler(cfg, node).handle,
         argv,
     )

@@ -114,5 +114,3 @@ def camera_frame(
         rgb=np.ascontiguousarray(rgb, dtype=np.uint8).tobytes(),
         depth=np.ascontiguousarray(depth, dtype="<f4").tobytes(),
     )
-
-

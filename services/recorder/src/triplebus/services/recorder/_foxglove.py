@@ -23,8 +23,10 @@ RAW_IMAGE_SCHEMA: Final[dict[str, Any]] = {
     "properties": {
         "timestamp": {
             "type": "object",
-            "properties": {"sec": {"type": "integer", "minimum": 0},
-                           "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+            "properties": {
+                "sec": {"type": "integer", "minimum": 0},
+                "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
+            },
             "required": ["sec", "nsec"],
         },
         "frame_id": {"type": "string"},

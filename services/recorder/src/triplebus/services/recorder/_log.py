@@ -238,9 +238,12 @@ class McapLog:
         except msgspec.DecodeError:
             return  # recorded verbatim above; an undecodable frame just gets no image view
         ns, _ = topics.parse_key(key)
-        cid = self.channel(image_topic(ns, frame.header.sender), RAW_IMAGE_SCHEMA_NAME,
-                           RAW_IMAGE_SCHEMA, metadata={"triplebus.recorder_internal": "1",
-                                                       "triplebus.source_topic": key})
+        cid = self.channel(
+            image_topic(ns, frame.header.sender),
+            RAW_IMAGE_SCHEMA_NAME,
+            RAW_IMAGE_SCHEMA,
+            metadata={"triplebus.recorder_internal": "1", "triplebus.source_topic": key},
+        )
         self.write_on(cid, msgspec.json.encode(raw_image(frame)), log_ns, publish_ns, seq)
 
     def write_on(

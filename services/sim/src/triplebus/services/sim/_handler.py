@@ -199,7 +199,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
 
     try:
-        return run_service(  # type: ignore[type-var]  # frozen `node` vs the Protocol's
+        return run_service(
             "triplebus-sim", "sim", SimConfig, build, argv, concurrency=lambda cfg: 1
         )
     finally:

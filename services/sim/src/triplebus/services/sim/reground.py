@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from triplebus.runtime.scoring import goal_from_state, is_success, state_error
 from triplebus.schemas import Goal, WorldState
 from triplebus.services.sim._executor import Outcome, Sandbox, SandboxPool
 from triplebus.services.sim._scene import SceneSpec, load_scene
 from triplebus.services.sim.families import FAMILIES, classify_family
-from triplebus.runtime.scoring import goal_from_state, is_success, state_error
 from triplebus.services.sim.scoring import parse_goal
 
 __all__ = [
@@ -240,8 +240,9 @@ def reground(
 
         def run(task: LdipTask) -> TaskRun:
             with box_pool.acquire() as box:
-                outcome = box.execute(task.code, scene=scene, layout_seed=task.layout_seed,
-                                      timeout_s=timeout_s)
+                outcome = box.execute(
+                    task.code, scene=scene, layout_seed=task.layout_seed, timeout_s=timeout_s
+                )
                 chained = None
                 if task.index in chain and task.index > 0:
                     chained = _run_chained(box, tasks[task.index - 1], task, scene, timeout_s)
