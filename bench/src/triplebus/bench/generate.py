@@ -22,20 +22,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from triplebus.services.sim.families import FAMILIES
+
 __all__ = ["FAMILIES", "HELD_OUT", "TRAIN", "Vocab", "build_task", "generate_suite"]
 
-FAMILIES: tuple[str, ...] = (
-    "open_close_reset",
-    "gripper_move",
-    "move_to_object",
-    "pick_up",
-    "place_next_to",
-    "place_middle",
-    "put_in_mug",
-    "stack_on_block",
-    "stack_on_mug",
-    "combined",
-)
 """The task families of LDIP.md (names as `triplebus.services.sim.families`)."""
 
 _OBS_BLOCKS = {

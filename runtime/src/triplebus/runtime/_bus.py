@@ -5,6 +5,7 @@ and the bookkeeping both need (headers, request correlation, peer tables, reply 
 from __future__ import annotations
 
 import itertools
+import logging
 import threading
 import time
 from collections import OrderedDict
@@ -12,6 +13,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any, Protocol
 
+import msgspec
 from triplebus.schemas import Header, Message, RpcError
 from triplebus.schemas.topics import Topic
 
@@ -22,6 +24,8 @@ __all__ = [
     "PeerTable",
     "Subscription",
 ]
+
+log = logging.getLogger("triplebus.bus")
 
 Handler = Callable[[Any], Message | None]
 """A request handler: typed request in, typed reply out (None: no reply)."""
@@ -249,6 +253,32 @@ class ReplyCache:
         with self._lock:
             if msg_id in self._seen:
                 self._seen[msg_id] = reply
+
+
+def answer(handler: Handler, req: Message, header: Callable[..., Header]) -> Message | None:
+    """Run a request handler the way every bus does: an exception becomes a typed
+    `RpcError` reply, and the reply always names the request as its parent."""
+    try:
+        reply = handler(req)
+    except Exception as exc:  # every failure becomes a typed reply; the server lives on
+        log.exception("handler failed on %s", type(req).__name__)
+        reply = error_reply(header(parent=req), exc)
+    rid = req.header.msg_id
+    if reply is not None and reply.header.parent_id != rid:
+        reply = msgspec.structs.replace(
+            reply, header=msgspec.structs.replace(reply.header, parent_id=rid)
+        )
+    return reply
+
+
+def draining_reply(header: Header, instance: str, state: str) -> RpcError:
+    """The retryable refusal of an instance that takes no new requests."""
+    return RpcError(
+        header=header,
+        error_kind="Draining",
+        message=f"{instance} is {state} and takes no new requests",
+        retryable=True,
+    )
 
 
 def error_reply(header: Header, exc: BaseException) -> RpcError:

@@ -20,7 +20,8 @@ from triplebus.runtime._bus import (
     PeerTable,
     Pending,
     ReplyCache,
-    error_reply,
+    answer,
+    draining_reply,
 )
 from triplebus.runtime.errors import DecodeError, NoPeer, PeerLost, RemoteError, RequestTimeout
 from triplebus.schemas import Event, Header, Message, RpcError, schema_name, topics
@@ -213,22 +214,11 @@ class FakeBus:
                     self.publish(rep_topic, cached)
                 return
             if self._draining:
-                reply: Message | None = RpcError(
-                    header=self.header(parent=req),
-                    error_kind="Draining",
-                    message=f"{self.instance} is draining",
-                    retryable=True,
+                reply: Message | None = draining_reply(
+                    self.header(parent=req), self.instance, "draining"
                 )
             else:
-                try:
-                    reply = handler(req)
-                except Exception as exc:  # mirrors Node: a failure is a typed reply
-                    reply = error_reply(self.header(parent=req), exc)
-            if reply is not None and reply.header.parent_id != req.header.msg_id:
-                reply = msgspec.structs.replace(
-                    reply,
-                    header=msgspec.structs.replace(reply.header, parent_id=req.header.msg_id),
-                )
+                reply = answer(handler, req, self.header)
             self._replies.store(req.header.msg_id, reply)
             if reply is not None:
                 self.publish(rep_topic, reply)

@@ -30,7 +30,8 @@ from triplebus.runtime._bus import (
     PeerTable,
     Pending,
     ReplyCache,
-    error_reply,
+    answer,
+    draining_reply,
 )
 from triplebus.runtime._config import NodeConfig, default_instance, zenoh_config
 from triplebus.runtime.errors import (
@@ -455,15 +456,7 @@ class Node:
         def run(req: Message) -> None:
             rid = req.header.msg_id
             try:
-                try:
-                    reply = handler(req)
-                except Exception as exc:  # every failure becomes a typed reply, the node lives on
-                    log.exception("handler failed on %s", type(req).__name__)
-                    reply = error_reply(self.header(parent=req), exc)
-                if reply is not None and reply.header.parent_id != rid:
-                    reply = msgspec.structs.replace(
-                        reply, header=msgspec.structs.replace(reply.header, parent_id=rid)
-                    )
+                reply = answer(handler, req, self.header)
                 self._replies.store(rid, reply)
                 if reply is not None and not self._closed:
                     self.publish(rep_topic, reply)
@@ -482,13 +475,7 @@ class Node:
                 return
             if self._state != "ready":
                 self.publish(
-                    rep_topic,
-                    RpcError(
-                        header=self.header(parent=req),
-                        error_kind="Draining",
-                        message=f"{self.instance} is {self._state} and takes no new requests",
-                        retryable=True,
-                    ),
+                    rep_topic, draining_reply(self.header(parent=req), self.instance, self._state)
                 )
                 return
             with stats_lock:
