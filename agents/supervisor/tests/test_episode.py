@@ -216,3 +216,23 @@ def test_unknown_method_is_refused() -> None:
     _pipeline(net, backend)
     res, _ = _submit(net, CFG, method="telepathy")
     assert res.outcome == "error" and "unknown method" in res.error
+
+
+def test_critic_is_asked_and_can_veto_a_skill() -> None:
+    class Vetoing(Scripted):
+        def complete(self, call: LLMCall) -> LLMReply:
+            if call.role == "critic":
+                self.calls.append(call)
+                text = json.dumps({"accept": False, "reason": "hard-codes red_block"})
+                return LLMReply(text=text, model=self.model, backend=self.name)
+            return super().complete(call)
+
+    net, backend = FakeNetwork(), Vetoing()
+    seen = _pipeline(net, backend)
+    cfg = SupervisorConfig(node=NodeConfig(role="supervisor"), critic=True)
+    res, verdicts = _submit(net, cfg)
+    assert res.outcome == "executed" and res.learned == []
+    assert [c.role for c in backend.calls].count("critic") == 1
+    assert verdicts[0].checks["critic"] is False and not verdicts[0].accepted
+    assert "critic: hard-codes red_block" in verdicts[0].reasons
+    assert seen["append"] == []  # the gate held: nothing reached the library
