@@ -25,13 +25,14 @@ def pki(tmp_path: Path) -> Path:
     """A throw-away CA and a server certificate for localhost / 127.0.0.1."""
     d = tmp_path / "pki"
     d.mkdir()
-    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", "/CN=tb-test-ca",
-             "-keyout", "ca-key.pem", "-out", "ca.pem", cwd=d)  # fmt: skip
+    _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2",
+             "-subj", "/CN=tb-test-ca", "-keyout", "ca-key.pem", "-out", "ca.pem", cwd=d)  # fmt: skip
     _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=localhost",
              "-keyout", "router-key.pem", "-out", "router.csr", cwd=d)  # fmt: skip
     (d / "ext.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
     _openssl("x509", "-req", "-in", "router.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
-             "-CAcreateserial", "-days", "2", "-extfile", "ext.cnf", "-out", "router.pem", cwd=d)  # fmt: skip
+             "-CAcreateserial", "-days", "2", "-extfile", "ext.cnf",
+             "-out", "router.pem", cwd=d)  # fmt: skip
     (d / "users.txt").write_text("sim:sim-secret\ncli:cli-secret\n")
     return d
 
@@ -40,11 +41,12 @@ def test_tls_router_with_user_password(pki: Path) -> None:
     port = free_port()
     conf = pki / "router.json5"
     conf.write_text(
-        "{ mode: 'router', listen: { endpoints: ['tls/127.0.0.1:%d'] },"
+        f"{{ mode: 'router', listen: {{ endpoints: ['tls/127.0.0.1:{port}'] }},"
         " scouting: { multicast: { enabled: false } },"
-        " transport: { link: { tls: { listen_certificate: '%s', listen_private_key: '%s',"
-        " root_ca_certificate: '%s' } }, auth: { usrpwd: { dictionary_file: '%s' } } } }"
-        % (port, pki / "router.pem", pki / "router-key.pem", pki / "ca.pem", pki / "users.txt")
+        f" transport: {{ link: {{ tls: {{ listen_certificate: '{pki / 'router.pem'}',"
+        f" listen_private_key: '{pki / 'router-key.pem'}',"
+        f" root_ca_certificate: '{pki / 'ca.pem'}' }} }},"
+        f" auth: {{ usrpwd: {{ dictionary_file: '{pki / 'users.txt'}' }} }} }} }}"
     )
     tls = TlsConfig(root_ca_certificate=str(pki / "ca.pem"))
     endpoint = [f"tls/localhost:{port}"]
