@@ -26,7 +26,8 @@ def pki(tmp_path: Path) -> Path:
     d = tmp_path / "pki"
     d.mkdir()
     _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2",
-             "-subj", "/CN=tb-test-ca", "-keyout", "ca-key.pem", "-out", "ca.pem", cwd=d)  # fmt: skip
+             "-subj", "/CN=tb-test-ca", "-keyout", "ca-key.pem", "-out", "ca.pem",
+             cwd=d)  # fmt: skip
     _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", "/CN=localhost",
              "-keyout", "router-key.pem", "-out", "router.csr", cwd=d)  # fmt: skip
     (d / "ext.cnf").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\n")
