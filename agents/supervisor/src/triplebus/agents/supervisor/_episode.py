@@ -13,7 +13,7 @@ from collections import defaultdict
 from typing import Any, Literal
 
 import msgspec
-from triplebus.runtime import Bus, NodeConfig, RequestError, TriplebusError
+from triplebus.runtime import Bus, NodeConfig, RequestError, RequestTimeout, TriplebusError
 from triplebus.runtime.codecheck import check_api_source, check_code
 from triplebus.runtime.llm import BUILTIN_APIS
 from triplebus.runtime.scoring import goal_from_state, state_error
@@ -212,9 +212,8 @@ class Supervisor:
                 role, msg, timeout=min(timeout, left), instance=instance, failover=self.cfg.failover
             )
         except RequestError as exc:
-            raise _Abort(
-                "timeout" if "no reply" in str(exc) else "error", f"{stage}: {exc}"
-            ) from exc
+            outcome = "timeout" if isinstance(exc, RequestTimeout) else "error"
+            raise _Abort(outcome, f"{stage}: {exc}") from exc
         finally:
             ep.stages[stage] += time.monotonic() - t0
         ep.last = reply
