@@ -101,6 +101,24 @@ def test_learned_apis_are_checked_and_loaded(sandbox: Sandbox) -> None:
     assert wrong_count.error_kind == "api_usage" and "2 argument" in wrong_count.error_message
 
 
+def test_learned_definition_of_an_encapsulated_api_is_the_one_that_runs(sandbox: Sandbox) -> None:
+    # A learned stack_object_on_object that *lifts* instead of dropping: if the simulator's own
+    # implementation ran, the block would end on the table, not in the air.
+    odd = ApiDef(name="stack_object_on_object", signature="stack_object_on_object(top, base)",
+                 doc="", builtin=False, source="def stack_object_on_object(top, base):\n"
+                 "    pri.grab(top)\n")  # fmt: skip
+    out = sandbox.execute("pri.stack_object_on_object('red_block', 'blue_block')", apis=[odd])
+    assert out.ok and out.final_state is not None, out.error_message
+    assert out.final_state.objects["red_block"].position[2] > 0.5
+    native = sandbox.execute("pri.stack_object_on_object('red_block', 'blue_block')")
+    assert native.final_state is not None
+    assert native.final_state.objects["red_block"].position[2] < 0.5
+    primitive = ApiDef(name="grab", signature="grab(name)", doc="", builtin=False,
+                       source="def grab(name):\n    pri.say(name)\n")  # fmt: skip
+    refused = sandbox.execute("pri.grab('red_block')", apis=[primitive])
+    assert refused.error_kind == "rejected" and "replace the primitive" in refused.error_message
+
+
 def test_error_inside_learned_api_reports_the_calling_line(sandbox: Sandbox) -> None:
     out = sandbox.execute("x = 1\npri.lift_above('red_block', 'high')", apis=[LIFT])
     assert out.error_kind == "runtime_error" and out.error_line == 2

@@ -90,6 +90,9 @@ class RobotAPI:
 
         logged.__name__ = name
         self._learned[name] = logged
+        # An instance attribute shadows the class's method, so a learned definition of an
+        # encapsulated API (stack_object_on_object, ...) is the one that runs.
+        self.__dict__[name] = logged
 
     def _log(self, name: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
         if len(self.calls) < self._max_calls:

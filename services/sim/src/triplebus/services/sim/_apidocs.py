@@ -12,6 +12,7 @@ __all__ = [
     "API_PARAMS",
     "BUILTIN_API_NAMES",
     "DIRECTIONS",
+    "ENCAPSULATED_API_NAMES",
     "OBJ_POSE_Z_OFFSET",
     "builtin_api_defs",
 ]
@@ -59,6 +60,12 @@ API_DOCS: dict[str, tuple[str, str]] = {
 """Signature and one-line doc of every built-in API."""
 
 BUILTIN_API_NAMES: frozenset[str] = frozenset(API_DOCS)
+
+ENCAPSULATED_API_NAMES: frozenset[str] = frozenset(
+    {"move_gripper_orientation", "stack_object_on_object", "pick_and_place_next_to"}
+)
+"""LDIP's "learned" APIs: the simulator implements them, and a learned API of the same name
+replaces the implementation (the learned code is what the supervisor verified)."""
 
 API_PARAMS: dict[str, tuple[str, ...]] = {
     name: tuple(

@@ -35,7 +35,13 @@ import numpy as np
 import numpy.typing as npt
 from triplebus.runtime.codecheck import check_api_source, check_code
 from triplebus.schemas import ApiDef, CameraInfo, ObjectObservation, WorldState
-from triplebus.services.sim._apidocs import API_DOCS, API_PARAMS, BUILTIN_API_NAMES, DIRECTIONS
+from triplebus.services.sim._apidocs import (
+    API_DOCS,
+    API_PARAMS,
+    BUILTIN_API_NAMES,
+    DIRECTIONS,
+    ENCAPSULATED_API_NAMES,
+)
 from triplebus.services.sim._errors import SandboxError, UnknownSceneError
 from triplebus.services.sim._protocol import (
     ErrorReply,
@@ -110,6 +116,8 @@ def preflight(
     learned = {a.name: a for a in apis if not a.builtin and a.source}
     api_names = BUILTIN_API_NAMES | set(learned)
     for a in learned.values():
+        if a.name in BUILTIN_API_NAMES - ENCAPSULATED_API_NAMES:
+            return "rejected", f"learned API {a.name!r} would replace the primitive pri.{a.name}", 0
         bad = check_api_source(a.name, a.source, api_names=api_names)
         if bad:
             return "rejected", f"learned API {a.name!r} refused: {bad[0]}", 0
