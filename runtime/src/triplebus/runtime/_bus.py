@@ -11,6 +11,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any, Protocol
 
 import msgspec
@@ -253,6 +254,63 @@ class ReplyCache:
         with self._lock:
             if msg_id in self._seen:
                 self._seen[msg_id] = reply
+
+
+def request_loop(
+    role: str,
+    msg: Message,
+    *,
+    timeout: float,
+    instance: str | None,
+    failover: int,
+    pick: Callable[[set[str]], str],
+    send: Callable[[str], None],
+    pending: Pending,
+    peers: PeerTable,
+    on_failover: Callable[[str, str], None] = lambda inst, why: None,
+) -> Message:
+    """Request/reply with failover, shared by `Node` and `FakeBus`.
+
+    `pick(tried)` chooses a live instance (raising `NoPeer`), `send(inst)` publishes the
+    request. A death (`PeerLost`) or a `Draining` refusal moves on to another instance while
+    `failover` allows; a draining instance is remembered and not picked again.
+    """
+    from triplebus.runtime.errors import PeerLost, RemoteError, RequestTimeout
+
+    rid = msg.header.msg_id
+    tried: set[str] = set()
+    attempt = 0
+    while True:
+        inst = instance or pick(tried)
+        fut = pending.add(rid, role, inst)
+        if instance is None and not peers.is_alive(role, inst):
+            # It left between the pick and now: its death event may already be gone.
+            pending.discard(rid)
+            tried.add(inst)
+            continue
+        send(inst)
+        try:
+            reply = fut.result(timeout)
+        except FutureTimeout:
+            pending.discard(rid)
+            raise RequestTimeout(role, inst, type(msg).__name__, timeout) from None
+        except PeerLost:
+            tried.add(inst)
+            if instance is not None or attempt >= failover:
+                raise PeerLost(role, inst, type(msg).__name__) from None
+            attempt += 1
+            on_failover(inst, "died")
+            continue
+        if isinstance(reply, RpcError):
+            if reply.error_kind == "Draining":
+                peers.mark_draining(role, inst)
+                if instance is None and attempt < failover:
+                    tried.add(inst)
+                    attempt += 1
+                    on_failover(inst, "is draining")
+                    continue
+            raise RemoteError(role, inst, reply.error_kind, reply.message, reply.retryable)
+        return reply
 
 
 def answer(handler: Handler, req: Message, header: Callable[..., Header]) -> Message | None:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any
 
 import msgspec
@@ -22,9 +21,10 @@ from triplebus.runtime._bus import (
     ReplyCache,
     answer,
     draining_reply,
+    request_loop,
 )
-from triplebus.runtime.errors import DecodeError, NoPeer, PeerLost, RemoteError, RequestTimeout
-from triplebus.schemas import Event, Header, Message, RpcError, schema_name, topics
+from triplebus.runtime.errors import DecodeError, NoPeer, PeerLost
+from triplebus.schemas import Event, Header, Message, schema_name, topics
 from triplebus.schemas.topics import Topic
 
 __all__ = ["FakeBus", "FakeNetwork", "key_matches"]
@@ -243,32 +243,24 @@ class FakeBus:
                 self._pending.resolve(reply)
 
             self.subscribe(topics.rpc_reply_pattern(self.ns, role), resolve)
-        tried: set[str] = set()
-        for attempt in range(failover + 1):
-            inst = instance or self._peers.pick(role, tried)
+
+        def pick(tried: set[str]) -> str:
+            inst = self._peers.pick(role, tried)
             if inst is None:
-                raise NoPeer(role, 0.0)
-            fut = self._pending.add(msg.header.msg_id, role, inst)
-            self.publish(topics.rpc_request(self.ns, role, inst), msg)
-            try:
-                reply = fut.result(timeout)
-            except FutureTimeout:
-                self._pending.discard(msg.header.msg_id)
-                raise RequestTimeout(role, inst, type(msg).__name__, timeout) from None
-            except PeerLost:
-                tried.add(inst)
-                if instance is not None or attempt >= failover:
-                    raise
-                continue
-            if isinstance(reply, RpcError):
-                if reply.error_kind == "Draining":
-                    self._peers.mark_draining(role, inst)
-                if reply.error_kind == "Draining" and instance is None and attempt < failover:
-                    tried.add(inst)
-                    continue
-                raise RemoteError(role, inst, reply.error_kind, reply.message, reply.retryable)
-            return reply
-        raise NoPeer(role, 0.0)
+                raise NoPeer(role, 0.0)  # no waiting in-process: peers are known at once
+            return inst
+
+        return request_loop(
+            role,
+            msg,
+            timeout=timeout,
+            instance=instance,
+            failover=failover,
+            pick=pick,
+            send=lambda inst: self.publish(topics.rpc_request(self.ns, role, inst), msg),
+            pending=self._pending,
+            peers=self._peers,
+        )
 
     def peers(self, role: str) -> list[str]:
         return self._peers.peers(role)

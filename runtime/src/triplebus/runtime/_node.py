@@ -19,7 +19,6 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any
 
 import msgspec
@@ -32,6 +31,7 @@ from triplebus.runtime._bus import (
     ReplyCache,
     answer,
     draining_reply,
+    request_loop,
 )
 from triplebus.runtime._config import NodeConfig, default_instance, zenoh_config
 from triplebus.runtime.errors import (
@@ -39,10 +39,8 @@ from triplebus.runtime.errors import (
     DecodeError,
     NoPeer,
     PeerLost,
-    RemoteError,
-    RequestTimeout,
 )
-from triplebus.schemas import Event, Header, Message, RpcError, Status, schema_name, topics
+from triplebus.schemas import Event, Header, Message, Status, schema_name, topics
 from triplebus.schemas.topics import Topic
 
 __all__ = ["Node", "NodeStats", "TypedPublisher"]
@@ -534,38 +532,21 @@ class Node:
             RemoteError: the instance replied with an `RpcError`.
         """
         self._reply_sub(role)
-        tried: set[str] = set()
-        attempt = 0
-        while True:
-            inst = instance or self._pick(role, tried, peer_wait)
-            rid = msg.header.msg_id
-            fut = self._pending.add(rid, role, inst)
-            if instance is None and not self._peers.is_alive(role, inst):
-                self._pending.discard(rid)
-                tried.add(inst)
-                continue
-            self.publish(topics.rpc_request(self.ns, role, inst), msg)
-            try:
-                reply = fut.result(timeout)
-            except FutureTimeout:
-                self._pending.discard(rid)
-                raise RequestTimeout(role, inst, type(msg).__name__, timeout) from None
-            except PeerLost:
-                tried.add(inst)
-                if instance is not None or attempt >= failover:
-                    raise PeerLost(role, inst, type(msg).__name__) from None
-                attempt += 1
-                self._report("failover", f"{role}/{inst} died on {rid}; trying another", "info")
-                continue
-            if isinstance(reply, RpcError):
-                if reply.error_kind == "Draining":
-                    self._peers.mark_draining(role, inst)
-                if reply.error_kind == "Draining" and instance is None and attempt < failover:
-                    tried.add(inst)
-                    attempt += 1
-                    continue
-                raise RemoteError(role, inst, reply.error_kind, reply.message, reply.retryable)
-            return reply
+        rid = msg.header.msg_id
+        return request_loop(
+            role,
+            msg,
+            timeout=timeout,
+            instance=instance,
+            failover=failover,
+            pick=lambda tried: self._pick(role, tried, peer_wait),
+            send=lambda inst: self.publish(topics.rpc_request(self.ns, role, inst), msg),
+            pending=self._pending,
+            peers=self._peers,
+            on_failover=lambda inst, why: self._report(
+                "failover", f"{role}/{inst} {why} on {rid}; trying another", "info"
+            ),
+        )
 
     def _pick(self, role: str, tried: set[str], peer_wait: float) -> str:
         inst = self._peers.pick(role, tried, timeout=peer_wait)
