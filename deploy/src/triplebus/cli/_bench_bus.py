@@ -56,6 +56,31 @@ def _event(node: Node, size: int) -> Event:
     return Event(header=node.header(), kind="bench", message="x" * pad)
 
 
+class _RawSub:
+    """A raw zenoh-python subscription delivered either by Zenoh's callback or, like the
+    runtime, through a FIFO drained by one Python thread."""
+
+    def __init__(self, session: Any, key: str, fn: Any, delivery: str) -> None:
+        import zenoh
+
+        if delivery == "callback":
+            self._sub = session.declare_subscriber(key, fn)
+            return
+        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(65536))
+
+        def pump(h: Any = self._sub.handler) -> None:
+            while True:
+                try:
+                    fn(h.recv())
+                except zenoh.ZError:
+                    return
+
+        threading.Thread(target=pump, daemon=True).start()
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
 # --- child side --------------------------------------------------------------------------
 
 
@@ -87,31 +112,12 @@ def _child_raw(port: int, delivery: str) -> None:
             done.put(json.dumps({"count": count, "first": first, "last": last}).encode())
             count = 0
 
-        subs: list[Any] = []
-        if delivery == "callback":
-            subs.append(s.declare_subscriber("bench/raw/ping", on_ping))
-            subs.append(s.declare_subscriber("bench/raw/data", on_data))
-            subs.append(s.declare_subscriber("bench/raw/stop", on_stop))
-            token = s.liveliness().declare_token("bench/raw/ready")
-            sys.stdin.read()
-        else:
-            threads = []
-            for key, fn in (("ping", on_ping), ("data", on_data), ("stop", on_stop)):
-                sub = s.declare_subscriber(f"bench/raw/{key}", zenoh.handlers.FifoChannel(65536))
-                subs.append(sub)
-
-                def pump(h: Any = sub.handler, f: Any = fn) -> None:
-                    while True:
-                        try:
-                            f(h.recv())
-                        except zenoh.ZError:
-                            return
-
-                t = threading.Thread(target=pump, daemon=True)
-                t.start()
-                threads.append(t)
-            token = s.liveliness().declare_token("bench/raw/ready")
-            sys.stdin.read()
+        subs = [
+            _RawSub(s, f"bench/raw/{key}", fn, delivery)
+            for key, fn in (("ping", on_ping), ("data", on_data), ("stop", on_stop))
+        ]
+        token = s.liveliness().declare_token("bench/raw/ready")
+        sys.stdin.read()
         token.undeclare()
         for sub in subs:
             sub.undeclare()
@@ -200,7 +206,7 @@ def _bench_raw(delivery: str, seconds: float, pings: int) -> dict[str, Any]:
                     "bench/raw/ping", congestion_control=zenoh.CongestionControl.BLOCK
                 )
                 got = threading.Event()
-                pong = s.declare_subscriber("bench/raw/pong", lambda _, ev=got: ev.set())  # type: ignore[misc]
+                pong = _RawSub(s, "bench/raw/pong", lambda _, ev=got: ev.set(), delivery)
                 time.sleep(0.2)  # let the subscription declarations settle before timing
                 rtts: list[int] = []
                 for i in range(pings + 100):
@@ -213,14 +219,14 @@ def _bench_raw(delivery: str, seconds: float, pings: int) -> dict[str, Any]:
                         rtts.append(time.perf_counter_ns() - t0)
                 pong.undeclare()
                 result[f"rtt_{size}"] = _percentiles(rtts)
-                result[f"tput_{size}"] = _raw_throughput(s, payload, seconds)
+                result[f"tput_{size}"] = _raw_throughput(s, payload, seconds, delivery)
             return result
         finally:
             _stop_child(child)
             live.undeclare()
 
 
-def _raw_throughput(s: Any, payload: bytes, seconds: float) -> float:
+def _raw_throughput(s: Any, payload: bytes, seconds: float, delivery: str) -> float:
     import zenoh
 
     data = s.declare_publisher("bench/raw/data", congestion_control=zenoh.CongestionControl.BLOCK)
@@ -232,7 +238,7 @@ def _raw_throughput(s: Any, payload: bytes, seconds: float) -> float:
         box.append(sample.payload.to_bytes())
         got.set()
 
-    done = s.declare_subscriber("bench/raw/done", on_done)
+    done = _RawSub(s, "bench/raw/done", on_done, delivery)
     time.sleep(0.2)
     deadline = time.perf_counter() + seconds
     put = data.put
