@@ -38,3 +38,43 @@ def test_backend_specs() -> None:
     assert "model.replay_file=a.mcap" in model_overrides("replay:a.mcap")
     with pytest.raises(ConfigError, match="expected rules"):
         model_overrides("gpt4")
+
+
+ROLE_CONFIGS = {
+    "simplifier": ("triplebus.agents.simplifier", "SimplifierConfig"),
+    "solver": ("triplebus.agents.solver", "SolverConfig"),
+    "summarizer": ("triplebus.agents.summarizer", "SummarizerConfig"),
+    "supervisor": ("triplebus.agents.supervisor", "SupervisorConfig"),
+    "sim": ("triplebus.services.sim._handler", "SimConfig"),
+    "perception": ("triplebus.services.perception", "PerceptionConfig"),
+    "library": ("triplebus.services.library", "LibraryConfig"),
+    "recorder": ("triplebus.services.recorder", "RecorderConfig"),
+}
+
+
+@pytest.mark.parametrize("role", sorted(ROLE_CONFIGS))
+def test_every_role_ships_a_config_that_loads_and_equals_the_defaults(role: str) -> None:
+    import importlib
+
+    import msgspec
+    from triplebus.runtime import NodeConfig
+
+    mod, name = ROLE_CONFIGS[role]
+    tp = getattr(importlib.import_module(mod), name)
+    cfg = load_config(tp, CONFIGS / "roles" / f"{role}.toml")
+    assert cfg.node.role == role
+    defaults = tp(node=NodeConfig(role=role))
+    # The file documents the defaults: a drift between code and file shows up here.
+    assert msgspec.to_builtins(cfg) == msgspec.to_builtins(defaults)
+
+
+@pytest.mark.parametrize("role", sorted(ROLE_CONFIGS))
+def test_every_console_script_starts(role: str) -> None:
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path as P
+
+    exe = shutil.which(f"triplebus-{role}") or str(P(sys.executable).with_name(f"triplebus-{role}"))
+    r = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.startswith(f"usage: triplebus-{role}"), r.stderr
