@@ -10,6 +10,7 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from collections import Counter
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -70,15 +71,30 @@ def _ask(node: Node, n: int) -> SolveResult:
 
 
 def _replies_counter(node: Node) -> Counter[str]:
+    """Distinct answers per request id. A reply re-delivered with its own msg_id (a request
+    re-sent after a false death alarm is answered from the reply cache) is the same answer;
+    a second *handling* would carry a new msg_id and be counted."""
     seen: Counter[str] = Counter()
+    ids: set[str] = set()
     lock = threading.Lock()
 
     def count(msg: SolveResult) -> None:
         with lock:
-            seen[msg.header.parent_id] += 1
+            if msg.header.msg_id not in ids:
+                ids.add(msg.header.msg_id)
+                seen[msg.header.parent_id] += 1
 
     node.subscribe(topics.rpc_reply_pattern(NS, "solver"), count)
     return seen
+
+
+def _settle(replies: Counter[str], ids: list[str]) -> None:
+    """The counting subscription runs on its own thread: wait (bounded) until it has seen a
+    reply for every id, then a little longer so a duplicate would be counted too."""
+    deadline = time.monotonic() + 10
+    while not all(replies[i] for i in ids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)  # a second reply to any request would arrive within this window
 
 
 def test_swap_while_requests_are_in_flight(chat: ChatServer) -> None:
@@ -109,6 +125,7 @@ def test_swap_while_requests_are_in_flight(chat: ChatServer) -> None:
                 "openai:new-model"
             }
             ids = [r.header.parent_id for r in old + new]
+            _settle(replies, ids)
             assert len(set(ids)) == 6 and all(replies[i] == 1 for i in ids), replies
         finally:
             solver.stop()
@@ -139,6 +156,7 @@ def test_second_instance_with_another_model_then_drain_the_first(chat: ChatServe
             later = [_ask(node, 20 + i) for i in range(3)]
             assert all("new-model" in r.code for r in later)
             ids = [r.header.parent_id for r in old + later]
+            _settle(replies, ids)
             assert all(replies[i] == 1 for i in ids), replies
         finally:
             first.stop()

@@ -45,13 +45,28 @@ def _run(run_dir: Path, sets: dict[str, list[str]]) -> Path:
 
 def _by_topic(mcap: Path) -> dict[str, list[object]]:
     out: dict[str, list[object]] = defaultdict(list)
+    seen: set[tuple[str, str]] = set()
     for key, _, msg in read_messages(mcap):
         # Episode traffic only: start-up announcements (a LibraryVersion, heartbeats) race
         # the recorder's own start and are not part of an episode.
         if key.startswith("_recorder/") or not msg.header.episode_id:  # type: ignore[attr-defined]
             continue
+        # A message re-delivered with the same id (a request re-sent after a false death
+        # alarm on a loaded host, answered from the reply cache) is one message, not two.
+        ident = (key, msg.header.msg_id)  # type: ignore[attr-defined]
+        if ident in seen:
+            continue
+        seen.add(ident)
         out[key].append(msg)
     return out
+
+
+def _brief(msg: object) -> str:
+    import msgspec
+
+    d = msgspec.to_builtins(msg)
+    d.pop("header", None)
+    return str(d)[:300]
 
 
 def test_recorded_episodes_replay_offline_to_the_same_messages(tmp_path: Path) -> None:
@@ -68,5 +83,10 @@ def test_recorded_episodes_replay_offline_to_the_same_messages(tmp_path: Path) -
     ignore = DEFAULT_IGNORE | {"model", "models", "backend"}
     for key in sorted(a):
         cmp = compare_payloads(a[key], b[key], ignore=ignore)
-        assert cmp.equal, (key, cmp.differences[:5])
+        assert cmp.equal, (
+            key,
+            cmp.differences[:5],
+            [_brief(m) for m in a[key]],
+            [_brief(m) for m in b[key]],
+        )
         assert cmp.compared == len(a[key]) > 0

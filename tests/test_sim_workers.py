@@ -47,12 +47,16 @@ def workers(tmp_path: Path) -> Iterator[tuple[Deployment, Node]]:
 
 
 def _replies(node: Node) -> Counter[str]:
+    """Distinct answers per request id (a cached reply re-delivered keeps its msg_id)."""
     seen: Counter[str] = Counter()
+    ids: set[str] = set()
     lock = threading.Lock()
 
     def count(msg: ExecuteResult) -> None:
         with lock:
-            seen[msg.header.parent_id] += 1
+            if msg.header.msg_id not in ids:
+                ids.add(msg.header.msg_id)
+                seen[msg.header.parent_id] += 1
 
     node.subscribe(topics.rpc_reply_pattern(node.ns, "sim"), count)
     return seen

@@ -53,7 +53,9 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     connect: list[str] = msgspec.field(default_factory=lambda: [DEFAULT_HUB])
     multicast_scouting: bool = False
     gossip: bool = True
-    lease_ms: int = 3000
+    # Zenoh's own default: a shorter lease declares busy peers dead on a loaded 2-core host
+    # (a crashed process is still seen at once: its TCP connection closes).
+    lease_ms: int = 10000
     shared_memory: bool = True
     tls: TlsConfig | None = None
     user: str = ""
