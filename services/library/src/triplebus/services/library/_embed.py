@@ -151,6 +151,24 @@ class MiniLMEmbedder:
         self._dim = dim
         # SentenceTransformer is not documented as thread-safe; the node may call from threads.
         self._lock = threading.Lock()
+        self._direct = self._direct_path()
+
+    def _direct_path(self) -> tuple[Any, Any, int] | None:
+        """(tokenizer, encoder, max length) when the model is Transformer -> mean Pooling ->
+        Normalize, the only shape the direct single-query path reproduces exactly."""
+        modules = list(self._model)
+        if len(modules) != 3 or type(modules[2]).__name__ != "Normalize":
+            return None
+        first, pooling = modules[0], modules[1]
+        # sentence-transformers >= 5 names the mode; older releases have a flag per mode.
+        mode = getattr(pooling, "pooling_mode", None) == "mean" or bool(
+            getattr(pooling, "pooling_mode_mean_tokens", False)
+        )
+        tokenizer = getattr(first, "tokenizer", None)
+        encoder = getattr(first, "auto_model", None)
+        if not mode or tokenizer is None or encoder is None:
+            return None
+        return tokenizer, encoder, int(getattr(first, "max_seq_length", 256) or 256)
 
     @property
     def name(self) -> str:
@@ -162,12 +180,22 @@ class MiniLMEmbedder:
 
     def _encode_one(self, text: str) -> Vectors:
         # `SentenceTransformer.encode` spends ~1 ms per call on batching machinery (length
-        # sorting, progress bookkeeping, conversions); for the one-query hot path of retrieval
-        # we run the same modules directly. tests/test_embed.py checks both paths agree.
-        with self._torch.inference_mode():
-            features = self._model.preprocess([text])
-            out = self._model.forward(features)
-            vec = out["sentence_embedding"].float().cpu().numpy()
+        # sorting, progress bookkeeping, conversions) and the module pipeline ~1 ms more; for
+        # the one-query hot path of retrieval we run the tokenizer and the BERT encoder
+        # directly and mean-pool, which is what all-MiniLM-L6-v2's Pooling + Normalize do.
+        # tests/test_embed.py checks both paths agree.
+        torch = self._torch
+        with torch.inference_mode():
+            if self._direct is not None:
+                tokenizer, encoder, max_len = self._direct
+                feats = tokenizer([text], return_tensors="pt", truncation=True, max_length=max_len)
+                hidden = encoder(**feats).last_hidden_state
+                mask = feats["attention_mask"].unsqueeze(-1).to(hidden.dtype)
+                vec = ((hidden * mask).sum(1) / mask.sum(1)).float().cpu().numpy()
+            else:
+                features = self._model.preprocess([text])
+                out = self._model.forward(features)
+                vec = out["sentence_embedding"].float().cpu().numpy()
         return _normalise(vec)
 
     def encode(self, texts: Sequence[str]) -> Vectors:
