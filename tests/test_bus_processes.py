@@ -128,3 +128,22 @@ def test_malformed_payload_does_not_kill_the_receiver(procs: list[Proc]) -> None
         assert {e.kind for e in events} == {"malformed_payload"} and len(events) == 4
         rep = me.request("sim", ExecuteRequest(header=me.header(), code="still alive"), timeout=10)
         assert isinstance(rep, ExecuteResult)
+
+
+def test_peers_command_lists_live_nodes(procs: list[Proc]) -> None:
+    import json
+    import subprocess
+
+    port = free_port()
+    with Node(NodeConfig(role="cli", ns="t", bus=hub(port), heartbeat_s=0)):
+        procs.append(peer("serve", "sim", "w1", spoke(port)))
+        procs.append(peer("listen", "recorder", "r1", spoke(port)))
+        for p in procs:
+            p.expect("READY")
+        out = subprocess.run(
+            [sys.executable, "-m", "triplebus.cli", "peers", "--json", "--ns", "t",
+             "--connect", f"tcp/127.0.0.1:{port}"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == {"recorder": ["r1"], "sim": ["w1"]}

@@ -7,6 +7,7 @@ import json
 import signal
 import sys
 import threading
+import time
 from pathlib import Path
 
 from triplebus.runtime import BusConfig, ConfigError, Node, NodeConfig
@@ -61,28 +62,31 @@ def _router(args: argparse.Namespace) -> int:
     return run_router(conf, args.listen)
 
 
+def client_node(args: argparse.Namespace) -> Node:
+    """The node a one-shot CLI command joins the bus with (options from `add_bus_args`)."""
+    listen = [] if args.mode == "client" else ["tcp/127.0.0.1:0"]
+    bus = BusConfig(mode=args.mode, connect=args.connect, listen=listen)
+    return Node(NodeConfig(role="cli", ns=args.ns, bus=bus, heartbeat_s=0))
+
+
 def _peers(args: argparse.Namespace) -> int:
-    bus = BusConfig(
-        mode=args.mode,
-        connect=args.connect,
-        listen=[] if args.mode == "client" else ["tcp/127.0.0.1:0"],
-    )
-    with Node(NodeConfig(role="cli", ns=args.ns, bus=bus, heartbeat_s=0)) as node:
-        seen: dict[str, list[str]] = {}
-        # Liveliness history arrives shortly after the session opens; wait for it, bounded.
-        for role in (
-            "supervisor",
-            "simplifier",
-            "solver",
-            "summarizer",
-            "sim",
-            "perception",
-            "library",
-            "recorder",
-        ):
-            insts = node.wait_for_peers(role, 1, args.wait) if not seen else node.peers(role)
-            if insts:
-                seen[role] = sorted(insts)
+    with client_node(args) as node:
+        found: dict[str, set[str]] = {}
+        first = threading.Event()
+
+        def on_peer(role: str, instance: str, alive: bool) -> None:
+            if role == "cli":
+                return
+            insts = found.setdefault(role, set())
+            (insts.add if alive else insts.discard)(instance)
+            first.set()
+
+        # Liveliness history arrives shortly after the session opens: wait (bounded) for the
+        # first node, then briefly for the rest of the history.
+        node.on_peer(on_peer)
+        if first.wait(args.wait):
+            time.sleep(0.3)
+        seen = {role: sorted(insts) for role, insts in sorted(found.items()) if insts}
         if args.json:
             print(json.dumps(seen))
         else:

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from triplebus.cli._bus import add_bus_args
+from triplebus.cli._bus import add_bus_args, client_node
 from triplebus.cli._deployment import (
     Deployment,
     DeploymentConfig,
@@ -19,7 +19,7 @@ from triplebus.cli._deployment import (
     free_hub,
     model_overrides,
 )
-from triplebus.runtime import BusConfig, Node, NodeConfig, TriplebusError, load_config
+from triplebus.runtime import Node, TriplebusError, load_config
 from triplebus.schemas import (
     Drain,
     EpisodeResult,
@@ -44,12 +44,6 @@ DEMO_INSTRUCTIONS = [
 ]
 
 LLM_ROLES = ("simplifier", "solver", "summarizer")
-
-
-def _client(args: argparse.Namespace) -> Node:
-    listen = [] if args.mode == "client" else ["tcp/127.0.0.1:0"]
-    bus = BusConfig(mode=args.mode, connect=args.connect, listen=listen)
-    return Node(NodeConfig(role="cli", ns=args.ns, bus=bus, heartbeat_s=0))
 
 
 def submit(
@@ -225,7 +219,7 @@ def _up(args: argparse.Namespace) -> int:
 def _submit(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    with _client(args) as node:
+    with client_node(args) as node:
         res = submit(
             node,
             args.instruction,
@@ -248,7 +242,7 @@ def _swap(args: argparse.Namespace) -> int:
         temperature=args.temperature,
         max_tokens=args.max_tokens,
     )
-    with _client(args) as node:
+    with client_node(args) as node:
         targets = [args.instance] if args.instance else node.wait_for_peers(args.role, 1, args.wait)
         if not targets:
             print(f"no live {args.role} instance to swap", file=sys.stderr)
@@ -286,7 +280,7 @@ def _swap(args: argparse.Namespace) -> int:
 
 
 def _drain(args: argparse.Namespace) -> int:
-    with _client(args) as node:
+    with client_node(args) as node:
         node.wait_for_peers(args.role, 1, 5)
         time.sleep(0.3)
         node.publish(
