@@ -21,8 +21,13 @@ def test_embeddings_are_unit_length_and_fast_path_matches_encode(minilm: MiniLME
     batch = minilm.encode(texts)
     assert batch.shape == (3, 384) and batch.dtype == np.float32
     np.testing.assert_allclose(np.linalg.norm(batch, axis=1), 1.0, atol=1e-5)
-    for i, t in enumerate(texts):  # one text takes the direct path, a batch `encode`
+    # One text takes the traced single-query path, a batch sentence-transformers' `encode`.
+    assert minilm.query_path == "traced"
+    for i, t in enumerate(texts):
         np.testing.assert_allclose(minilm.encode([t])[0], batch[i], atol=1e-5)
+    long = "place the block 0.2 m left of the mug and then " * 40  # truncated to 256 tokens
+    one, batched = minilm.encode([long])[0], minilm.encode([long, "open"])[0]
+    np.testing.assert_allclose(one, batched, atol=1e-5)
 
 
 def test_stacking_query_retrieves_stacking_demos_first(real_lib: Library) -> None:

@@ -89,7 +89,8 @@ def bench_retrieval(
     Returns:
         A flat dict: sizes, `p50_ms`, `p95_ms`, `p99_ms`, `mean_ms`, `max_ms` of whole
         retrievals, `encode_p50_ms` / `search_p50_ms` (the two parts), `build_s` (encoding
-        the library), `load_s` (model load, 0 if it was loaded already), `embedder`.
+        the library), `load_s` (model load, 0 if it was loaded already), `embedder`,
+        `query_path` (how a single query is encoded).
     """
     t0 = time.perf_counter()
     emb = embedder if embedder is not None else default_embedder()
@@ -132,6 +133,7 @@ def bench_retrieval(
         "n_queries": len(queries),
         "k": k,
         "embedder": emb.name,
+        "query_path": getattr(emb, "query_path", "n/a"),
         "p50_ms": _pct(total, 50),
         "p95_ms": _pct(total, 95),
         "p99_ms": _pct(total, 99),
