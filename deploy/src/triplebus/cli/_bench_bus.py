@@ -1,11 +1,18 @@
 """`triplebus bench bus`: raw zenoh-python against the typed runtime, across two processes.
 
-Both sides receive the same way the runtime does (a Rust FIFO drained by one Python thread),
-so the ratio isolates what the typed layer adds: header, encode, decode, dispatch. A raw run
-with Zenoh's own callback delivery is reported too, for reference.
+Raw and typed traffic run over the *same* pair of Zenoh sessions (the two nodes' own), so
+they share the Zenoh configuration, the links and the processes; the only difference is the
+typed layer: header, encode, decode, dispatch. A raw receiver takes each sample's payload
+bytes out of Zenoh, as any consumer of a message must; the typed one also decodes them.
 
-The parent process is the measurer; a child process (this module with `child` arguments)
-echoes (latency) or counts (throughput).
+Raw delivery is measured two ways: through a Rust FIFO drained by one Python thread (how
+the runtime receives) and through Zenoh's own callback. Measurements interleave: pings
+alternate kind by kind, and throughput runs in short bursts that cycle through the kinds,
+so load bursts on this 2-core machine land on all kinds alike. Every burst must arrive
+complete (congestion control BLOCK); a lost message fails the benchmark.
+
+The parent process is the measurer; a child process (this module with `child PORT`) echoes
+pings and counts bursts.
 """
 
 # zenoh-python's stubs leave undeclare() unannotated; everything else here is typed.
@@ -13,13 +20,13 @@ echoes (latency) or counts (throughput).
 from __future__ import annotations
 
 import json
-import os
 import socket
 import statistics
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import msgspec
@@ -30,6 +37,10 @@ __all__ = ["run_bench"]
 
 _SIZES = (256, 4096)
 _NS = "bench"
+_KINDS = ("raw_fifo", "raw_callback", "typed")
+_CHILD_ROLE = "bench-echo"
+_WARMUP_PINGS = 100
+_REPORT_TIMEOUT_S = 30.0
 
 
 def _free_port() -> int:
@@ -38,15 +49,16 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _raw_conf(listen: list[str], connect: list[str]) -> Any:
-    import zenoh
+def _node(role: str, bus: BusConfig) -> Node:
+    return Node(NodeConfig(role=role, instance=role, ns=_NS, bus=bus, heartbeat_s=0))
 
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("listen/endpoints", json.dumps(listen))
-    c.insert_json5("connect/endpoints", json.dumps(connect))
-    return c
+
+def _raw_key(kind: str, what: str) -> str:
+    return f"triplebus/{_NS}/raw/{kind}/{what}"
+
+
+def _typed_topic(what: str) -> topics.Topic:
+    return topics.event(_NS, "bench", what)
 
 
 def _event(node: Node, size: int) -> Event:
@@ -56,256 +68,187 @@ def _event(node: Node, size: int) -> Event:
     return Event(header=node.header(), kind="bench", message="x" * pad)
 
 
-class _RawSub:
-    """A raw zenoh-python subscription delivered either by Zenoh's callback or, like the
-    runtime, through a FIFO drained by one Python thread."""
+def _raw_subscribe(node: Node, key: str, fn: Callable[[Any], None], kind: str) -> Any:
+    """A raw subscription on the node's own session, FIFO-drained by a thread or callback."""
+    import zenoh
 
-    def __init__(self, session: Any, key: str, fn: Any, delivery: str) -> None:
-        import zenoh
+    session = node.session
+    if kind == "raw_callback":
+        return session.declare_subscriber(key, fn)
+    sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(65536))
 
-        if delivery == "callback":
-            self._sub = session.declare_subscriber(key, fn)
-            return
-        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(65536))
+    def pump(h: Any = sub.handler) -> None:
+        while True:
+            try:
+                fn(h.recv())
+            except zenoh.ZError:
+                return
 
-        def pump(h: Any = self._sub.handler) -> None:
-            while True:
-                try:
-                    fn(h.recv())
-                except zenoh.ZError:
-                    return
+    threading.Thread(target=pump, name=f"raw:{key}", daemon=True).start()
+    return sub
 
-        threading.Thread(target=pump, daemon=True).start()
 
-    def undeclare(self) -> None:
-        self._sub.undeclare()
+def _raw_publisher(node: Node, key: str) -> Any:
+    import zenoh
+
+    return node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
 # --- child side --------------------------------------------------------------------------
 
 
-def _child_raw(port: int, delivery: str) -> None:
-    import zenoh
+class _Counter:
+    """Messages of one kind received in the current burst, with first/last receive times."""
 
-    with zenoh.open(_raw_conf([], [f"tcp/127.0.0.1:{port}"])) as s:
-        pong = s.declare_publisher(
-            "bench/raw/pong", congestion_control=zenoh.CongestionControl.BLOCK
-        )
-        done = s.declare_publisher(
-            "bench/raw/done", congestion_control=zenoh.CongestionControl.BLOCK
-        )
-        count = 0
-        first = last = 0
+    def __init__(self) -> None:
+        self.count = 0
+        self.first = 0
+        self.last = 0
 
-        def on_ping(sample: Any) -> None:
-            pong.put(sample.payload)
-
-        def on_data(sample: Any) -> None:
-            nonlocal count, first, last
-            last = time.perf_counter_ns()
-            if count == 0:
-                first = last
-            count += 1
-
-        def on_stop(_: Any) -> None:
-            nonlocal count
-            done.put(json.dumps({"count": count, "first": first, "last": last}).encode())
-            count = 0
-
-        subs = [
-            _RawSub(s, f"bench/raw/{key}", fn, delivery)
-            for key, fn in (("ping", on_ping), ("data", on_data), ("stop", on_stop))
-        ]
-        token = s.liveliness().declare_token("bench/raw/ready")
-        sys.stdin.read()
-        token.undeclare()
-        for sub in subs:
-            sub.undeclare()
+    def hit(self) -> None:
+        self.last = time.perf_counter_ns()
+        if self.count == 0:
+            self.first = self.last
+        self.count += 1
 
 
-def _child_typed(port: int) -> None:
+def _child(port: int) -> None:
     bus = BusConfig(listen=[], connect=[f"tcp/127.0.0.1:{port}"])
-    with Node(
-        NodeConfig(role="recorder", instance="bench-child", ns=_NS, bus=bus, heartbeat_s=0)
-    ) as node:
-        pong_t = topics.event(_NS, "cli", "pong")
-        done_t = topics.event(_NS, "cli", "done")
-        count = 0
-        first = last = 0
+    with _node(_CHILD_ROLE, bus) as node:
+        counters = {k: _Counter() for k in _KINDS}
+        keep: list[Any] = []
+        for kind in ("raw_fifo", "raw_callback"):
+            pong = _raw_publisher(node, _raw_key(kind, "pong")).put
+            c = counters[kind]
 
-        pong = node.publisher(pong_t).put
+            def on_data(sample: Any, c: _Counter = c) -> None:
+                sample.payload.to_bytes()  # a consumer needs the bytes of every message
+                c.hit()
+
+            keep.append(
+                _raw_subscribe(node, _raw_key(kind, "ping"), lambda s, p=pong: p(s.payload), kind)
+            )
+            keep.append(_raw_subscribe(node, _raw_key(kind, "data"), on_data, kind))
+        typed_pong = node.publisher(_typed_topic("pong")).put
+        done = node.publisher(_typed_topic("done")).put
+        typed = counters["typed"]
 
         def on_ping(msg: Event) -> None:
-            pong(Event(header=node.header(parent=msg), kind="pong", message=msg.message))
-
-        def on_data(msg: Event) -> None:
-            nonlocal count, first, last
-            last = time.perf_counter_ns()
-            if count == 0:
-                first = last
-            count += 1
+            typed_pong(Event(header=node.header(parent=msg), kind="pong", message=msg.message))
 
         def on_stop(msg: Event) -> None:
-            nonlocal count
-            node.publish(
-                done_t,
-                Event(
-                    header=node.header(parent=msg),
-                    kind="done",
-                    message="",
-                    detail={"count": count, "first": first, "last": last},
-                ),
-            )
-            count = 0
+            # Data and stop arrive on different subscription threads: wait (bounded) until the
+            # whole burst is counted before reporting.
+            c, sent = counters[msg.detail["kind"]], int(msg.detail["sent"])
+            deadline = time.monotonic() + _REPORT_TIMEOUT_S / 2
+            while c.count < sent and time.monotonic() < deadline:
+                time.sleep(0.001)
+            report = {"count": c.count, "first": c.first, "last": c.last}
+            c.count = c.first = c.last = 0  # in place: the data callbacks hold this counter
+            done(Event(header=node.header(parent=msg), kind="done", message="", detail=report))
 
-        node.subscribe(topics.event(_NS, "cli", "ping"), on_ping)
-        node.subscribe(topics.event(_NS, "cli", "data"), on_data)
-        node.subscribe(topics.event(_NS, "cli", "stop"), on_stop)
+        node.subscribe(_typed_topic("ping"), on_ping)
+        node.subscribe(_typed_topic("data"), lambda _msg: typed.hit())
+        node.subscribe(_typed_topic("stop"), on_stop)
         node.announce()
         sys.stdin.read()
+        for sub in keep:
+            sub.undeclare()
 
 
 # --- parent side -------------------------------------------------------------------------
 
 
-def _spawn(args: list[str]) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "triplebus.cli._bench_bus", *args],
-        stdin=subprocess.PIPE,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+class _Parent:
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.got = threading.Event()
+        self.reports: list[Event] = []
+        self.keep: list[Any] = []
+        self.ping: dict[str, Callable[[], None]] = {}
+        self.burst: dict[str, Callable[[float], int]] = {}
+        for kind in ("raw_fifo", "raw_callback"):
+            self.keep.append(
+                _raw_subscribe(node, _raw_key(kind, "pong"), lambda _s: self.got.set(), kind)
+            )
+        node.subscribe(_typed_topic("pong"), lambda _m: self.got.set())
 
+        def on_done(msg: Event) -> None:
+            self.reports.append(msg)
+            self.got.set()
 
-def _stop_child(proc: subprocess.Popen[bytes]) -> None:
-    try:
-        assert proc.stdin is not None
-        proc.stdin.close()
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+        node.subscribe(_typed_topic("done"), on_done)
+        self._stop = node.publisher(_typed_topic("stop")).put
 
+    def prepare(self, size: int) -> None:
+        """Bind the per-kind ping and burst senders for one payload size."""
+        node = self.node
+        payload = b"x" * size
+        for kind in ("raw_fifo", "raw_callback"):
+            ping_put = _raw_publisher(node, _raw_key(kind, "ping")).put
+            data_put = _raw_publisher(node, _raw_key(kind, "data")).put
+            self.ping[kind] = lambda put=ping_put: put(payload)
 
-def _bench_raw(delivery: str, seconds: float, pings: int) -> dict[str, Any]:
-    import zenoh
-
-    port = _free_port()
-    with zenoh.open(_raw_conf([f"tcp/127.0.0.1:{port}"], [])) as s:
-        ready = threading.Event()
-        live = s.liveliness().declare_subscriber(
-            "bench/raw/ready", lambda smp: ready.set() if smp.kind == zenoh.SampleKind.PUT else None
-        )
-        child = _spawn(["child", "raw", delivery, str(port)])
-        try:
-            if not ready.wait(30):
-                raise RuntimeError("bench child did not come up within 30 s")
-            result: dict[str, Any] = {}
-            for size in _SIZES:
-                payload = b"x" * size
-                ping = s.declare_publisher(
-                    "bench/raw/ping", congestion_control=zenoh.CongestionControl.BLOCK
-                )
-                got = threading.Event()
-                pong = _RawSub(s, "bench/raw/pong", lambda _, ev=got: ev.set(), delivery)
-                time.sleep(0.2)  # let the subscription declarations settle before timing
-                rtts: list[int] = []
-                for i in range(pings + 100):
-                    got.clear()
-                    t0 = time.perf_counter_ns()
-                    ping.put(payload)
-                    if not got.wait(5):
-                        raise RuntimeError("raw ping lost")
-                    if i >= 100:  # warm-up
-                        rtts.append(time.perf_counter_ns() - t0)
-                pong.undeclare()
-                result[f"rtt_{size}"] = _percentiles(rtts)
-                result[f"tput_{size}"] = _raw_throughput(s, payload, seconds, delivery)
-            return result
-        finally:
-            _stop_child(child)
-            live.undeclare()
-
-
-def _raw_throughput(s: Any, payload: bytes, seconds: float, delivery: str) -> float:
-    import zenoh
-
-    data = s.declare_publisher("bench/raw/data", congestion_control=zenoh.CongestionControl.BLOCK)
-    stop = s.declare_publisher("bench/raw/stop", congestion_control=zenoh.CongestionControl.BLOCK)
-    box: list[bytes] = []
-    got = threading.Event()
-
-    def on_done(sample: Any) -> None:
-        box.append(sample.payload.to_bytes())
-        got.set()
-
-    done = _RawSub(s, "bench/raw/done", on_done, delivery)
-    time.sleep(0.2)
-    deadline = time.perf_counter() + seconds
-    put = data.put
-    while time.perf_counter() < deadline:
-        for _ in range(1000):
-            put(payload)
-    stop.put(b"")
-    if not got.wait(60):
-        raise RuntimeError("raw throughput child did not report")
-    done.undeclare()
-    r = json.loads(box[0])
-    return float(r["count"] / max(1e-9, (r["last"] - r["first"]) / 1e9))
-
-
-def _bench_typed(seconds: float, pings: int) -> dict[str, Any]:
-    port = _free_port()
-    bus = BusConfig(listen=[f"tcp/127.0.0.1:{port}"], connect=[])
-    with Node(
-        NodeConfig(role="cli", instance="bench-parent", ns=_NS, bus=bus, heartbeat_s=0)
-    ) as node:
-        child = _spawn(["child", "typed", "fifo", str(port)])
-        try:
-            if not node.wait_for_peers("recorder", 1, 30):
-                raise RuntimeError("bench child did not come up within 30 s")
-            result: dict[str, Any] = {}
-            ping_t = topics.event(_NS, "cli", "ping")
-            data_t = topics.event(_NS, "cli", "data")
-            stop_t = topics.event(_NS, "cli", "stop")
-            got = threading.Event()
-            done_box: list[Event] = []
-            node.subscribe(topics.event(_NS, "cli", "pong"), lambda _, ev=got: ev.set())  # type: ignore[misc]
-
-            def on_done(msg: Event) -> None:
-                done_box.append(msg)
-                got.set()
-
-            node.subscribe(topics.event(_NS, "cli", "done"), on_done)
-            time.sleep(0.2)
-            for size in _SIZES:
-                pad = _event(node, size).message
-                rtts: list[int] = []
-                ping = node.publisher(ping_t).put
-                for i in range(pings + 100):
-                    got.clear()
-                    t0 = time.perf_counter_ns()
-                    ping(Event(header=node.header(), kind="ping", message=pad))
-                    if not got.wait(5):
-                        raise RuntimeError("typed ping lost")
-                    if i >= 100:
-                        rtts.append(time.perf_counter_ns() - t0)
-                result[f"rtt_{size}"] = _percentiles(rtts)
-                # Throughput: every message gets a fresh header and is encoded, as in real use.
-                got.clear()
-                done_box.clear()
+            def raw_burst(seconds: float, put: Any = data_put) -> int:
+                sent = 0
                 deadline = time.perf_counter() + seconds
-                put, header = node.publisher(data_t).put, node.header
                 while time.perf_counter() < deadline:
                     for _ in range(1000):
-                        put(Event(header=header(), kind="bench", message=pad))
-                node.publish(stop_t, Event(header=node.header(), kind="stop", message=""))
-                if not got.wait(60):
-                    raise RuntimeError("typed throughput child did not report")
-                d = done_box[0].detail
-                result[f"tput_{size}"] = d["count"] / max(1e-9, (d["last"] - d["first"]) / 1e9)
-            return result
-        finally:
-            _stop_child(child)
+                        put(payload)
+                    sent += 1000
+                return sent
+
+            self.burst[kind] = raw_burst
+        pad = _event(node, size).message
+        typed_ping = node.publisher(_typed_topic("ping")).put
+        typed_data = node.publisher(_typed_topic("data")).put
+        header = node.header
+        self.ping["typed"] = lambda: typed_ping(Event(header=header(), kind="ping", message=pad))
+
+        def typed_burst(seconds: float) -> int:
+            # Every message gets a fresh header and is encoded, as in real use.
+            sent = 0
+            deadline = time.perf_counter() + seconds
+            while time.perf_counter() < deadline:
+                for _ in range(1000):
+                    typed_data(Event(header=header(), kind="bench", message=pad))
+                sent += 1000
+            return sent
+
+        self.burst["typed"] = typed_burst
+
+    def rtts(self, pings: int) -> dict[str, list[int]]:
+        out: dict[str, list[int]] = {k: [] for k in _KINDS}
+        for i in range(pings + _WARMUP_PINGS):
+            for kind in _KINDS:
+                self.got.clear()
+                t0 = time.perf_counter_ns()
+                self.ping[kind]()
+                if not self.got.wait(5):
+                    raise RuntimeError(f"{kind} ping lost")
+                if i >= _WARMUP_PINGS:
+                    out[kind].append(time.perf_counter_ns() - t0)
+        return out
+
+    def throughput(self, kind: str, seconds: float) -> float:
+        """One burst of `kind`; messages per second as received by the child."""
+        self.got.clear()
+        self.reports.clear()
+        sent = self.burst[kind](seconds)
+        self._stop(
+            Event(
+                header=self.node.header(),
+                kind="stop",
+                message="",
+                detail={"kind": kind, "sent": sent},
+            )
+        )
+        if not self.got.wait(_REPORT_TIMEOUT_S) or not self.reports:
+            raise RuntimeError(f"the bench child did not report a {kind} burst")
+        r = self.reports[0].detail
+        if r["count"] != sent:
+            raise RuntimeError(f"{kind}: {sent} sent, {r['count']} received")
+        return float(r["count"] / max(1e-9, (r["last"] - r["first"]) / 1e9))
 
 
 def _percentiles(ns: list[int]) -> dict[str, float]:
@@ -313,56 +256,67 @@ def _percentiles(ns: list[int]) -> dict[str, float]:
     return {"p50_us": q[49] / 1e3, "p99_us": q[98] / 1e3}
 
 
-def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Figure by figure, the median over rounds."""
-    out: dict[str, Any] = {}
-    for key, first in runs[0].items():
-        if isinstance(first, dict):
-            out[key] = {k: statistics.median(r[key][k] for r in runs) for k in first}
-        else:
-            out[key] = statistics.median(r[key] for r in runs)
-    return out
+def _measure(seconds: float, pings: int, rounds: int, progress: Callable[[str], None]) -> Any:
+    port = _free_port()
+    with _node("bench-parent", BusConfig(listen=[f"tcp/127.0.0.1:{port}"], connect=[])) as node:
+        child = subprocess.Popen(
+            [sys.executable, "-m", "triplebus.cli._bench_bus", "child", str(port)],
+            stdin=subprocess.PIPE,
+        )
+        try:
+            if not node.wait_for_peers(_CHILD_ROLE, 1, 30):
+                raise RuntimeError("bench child did not come up within 30 s")
+            parent = _Parent(node)
+            time.sleep(0.3)  # let the child's subscriptions reach this session
+            figures: dict[str, dict[str, Any]] = {k: {} for k in _KINDS}
+            for size in _SIZES:
+                parent.prepare(size)
+                progress(f"{size} B: {pings} interleaved round trips per kind")
+                for kind, ns in parent.rtts(pings).items():
+                    figures[kind][f"rtt_{size}"] = _percentiles(ns)
+                rates: dict[str, list[float]] = {k: [] for k in _KINDS}
+                for r in range(rounds):
+                    for kind in _KINDS:
+                        progress(f"{size} B: throughput round {r + 1}/{rounds}, {kind}")
+                        rates[kind].append(parent.throughput(kind, seconds))
+                for kind in _KINDS:
+                    figures[kind][f"tput_{size}"] = statistics.median(rates[kind])
+                    figures[kind][f"tput_{size}_bursts"] = rates[kind]
+            return figures
+        finally:
+            assert child.stdin is not None
+            child.stdin.close()
+            try:
+                child.wait(10)
+            except subprocess.TimeoutExpired:
+                child.kill()
+                child.wait()
 
 
-def run_bench(seconds: float, pings: int, as_json: bool, rounds: int = 3) -> int:
+def run_bench(seconds: float, pings: int, as_json: bool, rounds: int = 5) -> int:
     """Run all measurements and print them (table or one JSON object)."""
     from rich.console import Console
     from rich.table import Table
 
     console = Console(stderr=True)
-    # Rounds interleave the three setups and the median of each figure is reported, so a
-    # burst of load on this 2-core machine does not land on one setup only.
-    runs: dict[str, list[dict[str, Any]]] = {"raw_fifo": [], "raw_callback": [], "typed": []}
-    for r in range(rounds):
-        with console.status(f"round {r + 1}/{rounds}: raw zenoh-python (FIFO delivery)…"):
-            runs["raw_fifo"].append(_bench_raw("fifo", seconds, pings))
-        with console.status(f"round {r + 1}/{rounds}: raw zenoh-python (callback delivery)…"):
-            runs["raw_callback"].append(_bench_raw("callback", seconds, pings))
-        with console.status(f"round {r + 1}/{rounds}: typed runtime…"):
-            runs["typed"].append(_bench_typed(seconds, pings))
-    raw, raw_cb, typed = (_median_run(runs[k]) for k in ("raw_fifo", "raw_callback", "typed"))
-    figures: dict[str, Any] = {
-        "raw_fifo": raw,
-        "raw_callback": raw_cb,
-        "typed": typed,
-        "rounds": rounds,
-        "ratios": {},
-    }
+    with console.status("starting…") as status:
+        figures = _measure(seconds, pings, rounds, lambda s: status.update(s))
+    raw, raw_cb, typed = (figures[k] for k in _KINDS)
+    ratios: dict[str, float] = {}
     for size in _SIZES:
-        figures["ratios"][f"rtt_p50_{size}_typed_over_raw"] = (
+        ratios[f"rtt_p50_{size}_typed_over_raw"] = (
             typed[f"rtt_{size}"]["p50_us"] / raw[f"rtt_{size}"]["p50_us"]
         )
-        figures["ratios"][f"tput_{size}_typed_over_raw"] = (
-            typed[f"tput_{size}"] / raw[f"tput_{size}"]
-        )
-        figures["ratios"][f"tput_{size}_typed_over_raw_callback"] = (
+        ratios[f"tput_{size}_typed_over_raw"] = typed[f"tput_{size}"] / raw[f"tput_{size}"]
+        ratios[f"tput_{size}_typed_over_raw_callback"] = (
             typed[f"tput_{size}"] / raw_cb[f"tput_{size}"]
         )
+    out = {**figures, "rounds": rounds, "burst_s": seconds, "ratios": ratios}
     if as_json:
-        print(json.dumps(figures))
+        print(json.dumps(out))
         return 0
-    table = Table(title="triplebus bench bus (two processes, loopback)")
-    for col in ("", "RTT p50 µs", "RTT p99 µs", "one-way msg/s"):
+    table = Table(title="triplebus bench bus (two processes, loopback, one session each)")
+    for col in ("", "RTT p50 µs", "RTT p99 µs", "one-way msg/s (median burst)"):
         table.add_column(col, justify="right")
     for size in _SIZES:
         for name, res in (("raw (fifo)", raw), ("raw (callback)", raw_cb), ("typed", typed)):
@@ -373,15 +327,11 @@ def run_bench(seconds: float, pings: int, as_json: bool, rounds: int = 3) -> int
                 f"{res[f'tput_{size}']:,.0f}",
             )
     Console().print(table)
-    for k, v in figures["ratios"].items():
+    for k, v in ratios.items():
         print(f"{k}: {v:.2f}")
     return 0
 
 
 if __name__ == "__main__":
-    if len(sys.argv) >= 5 and sys.argv[1] == "child":
-        kind, delivery, port = sys.argv[2], sys.argv[3], int(sys.argv[4])
-        if kind == "raw":
-            _child_raw(port, delivery)
-        else:
-            _child_typed(port)
+    if len(sys.argv) == 3 and sys.argv[1] == "child":
+        _child(int(sys.argv[2]))

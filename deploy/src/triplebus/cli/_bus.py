@@ -152,9 +152,14 @@ def register_bench(bench_sub: argparse._SubParsersAction) -> None:  # type: igno
         "for 256 B and 4 KiB payloads.",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
-    p.add_argument("--seconds", type=float, default=3.0, help="duration of each throughput run")
+    p.add_argument("--seconds", type=float, default=1.0, help="duration of each throughput burst")
     p.add_argument("--pings", type=int, default=3000, help="round trips per latency run")
-    p.add_argument("--rounds", type=int, default=3, help="interleaved rounds; medians are reported")
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=5,
+        help="throughput bursts per kind and size, interleaved; the median is reported",
+    )
 
     def run(args: argparse.Namespace) -> int:
         from triplebus.cli._bench_bus import run_bench

@@ -77,8 +77,9 @@ class Bus(Protocol):
 class HeaderFactory:
     """Builds headers cheaply: `msg_id` = `<instance>/<seq>`, no uuid per message.
 
-    This runs once per published message, so it avoids everything avoidable (one counter,
-    one string concatenation, one struct).
+    This runs once per published message, so it avoids everything avoidable: one counter,
+    one string concatenation, one struct, and only the fields that differ from their
+    defaults passed by keyword (each keyword costs msgspec a lookup).
     """
 
     __slots__ = ("_counter", "_prefix", "_sender")
@@ -88,24 +89,33 @@ class HeaderFactory:
         self._prefix = sender + "/"
         self._counter = itertools.count(1)  # next() on a count is atomic under the GIL
 
-    def __call__(self, parent: Message | None = None, episode_id: str | None = None) -> Header:
+    def __call__(
+        self,
+        parent: Message | None = None,
+        episode_id: str | None = None,
+        _header: type[Header] = Header,
+        _now: Callable[[], int] = time.time_ns,
+    ) -> Header:
         seq = next(self._counter)
         if parent is None:
-            return Header(
+            if not episode_id:
+                return _header(
+                    msg_id=self._prefix + str(seq), sender=self._sender, sent_ns=_now(), seq=seq
+                )
+            return _header(
                 msg_id=self._prefix + str(seq),
-                episode_id=episode_id or "",
-                parent_id="",
+                episode_id=episode_id,
                 sender=self._sender,
-                sent_ns=time.time_ns(),
+                sent_ns=_now(),
                 seq=seq,
             )
         ph = parent.header
-        return Header(
+        return _header(
             msg_id=self._prefix + str(seq),
             episode_id=ph.episode_id if episode_id is None else episode_id,
             parent_id=ph.msg_id,
             sender=self._sender,
-            sent_ns=time.time_ns(),
+            sent_ns=_now(),
             seq=seq,
         )
 

@@ -69,26 +69,20 @@ class NodeStats(msgspec.Struct, kw_only=True):
 
 
 class _Sub:
-    """One subscription: a Zenoh subscriber with a FIFO and the thread that drains it."""
+    """One subscription: a Zenoh subscriber with a FIFO and the thread that drains it.
 
-    def __init__(self, key: str, zsub: Any, on_sample: Callable[[Any], None]) -> None:
+    `loop(recv)` is the thread's body: it calls `recv()` until that raises `zenoh.ZError`
+    (the channel closed because the subscriber was undeclared) and handles each sample.
+    """
+
+    def __init__(self, key: str, zsub: Any, loop: Callable[[Callable[[], Any]], None]) -> None:
         self.key = key
         self._sub = zsub
-        self._chan = zsub.handler
-        self._on_sample = on_sample
         self._closed = False
-        self._thread = threading.Thread(target=self._pump, name=f"sub:{key}", daemon=True)
+        self._thread = threading.Thread(
+            target=loop, args=(zsub.handler.recv,), name=f"sub:{key}", daemon=True
+        )
         self._thread.start()
-
-    def _pump(self) -> None:
-        import zenoh
-
-        while True:
-            try:
-                sample = self._chan.recv()
-            except zenoh.ZError:
-                return  # channel closed: the subscriber was undeclared
-            self._on_sample(sample)
 
     def close(self) -> None:
         if self._closed:
@@ -100,6 +94,21 @@ class _Sub:
             self._sub.undeclare()
         if threading.current_thread() is not self._thread:
             self._thread.join(_JOIN_TIMEOUT_S)
+
+
+def _each_sample(on_sample: Callable[[Any], None]) -> Callable[[Callable[[], Any]], None]:
+    """A subscription loop that hands every sample to `on_sample` (low-rate subscriptions)."""
+    import zenoh
+
+    def loop(recv: Callable[[], Any]) -> None:
+        while True:
+            try:
+                sample = recv()
+            except zenoh.ZError:
+                return  # channel closed: the subscriber was undeclared
+            on_sample(sample)
+
+    return loop
 
 
 class TypedPublisher:
@@ -182,7 +191,7 @@ class Node:
             self._session.liveliness().declare_subscriber(
                 alive_key, history=True, handler=zenoh.handlers.FifoChannel(4096)
             ),
-            self._on_liveliness_sample,
+            _each_sample(self._on_liveliness_sample),
         )
         self._heartbeat: threading.Thread | None = None
         if config.heartbeat_s > 0:
@@ -201,6 +210,11 @@ class Node:
     @property
     def closed(self) -> bool:
         return self._closed
+
+    @property
+    def session(self) -> Any:
+        """The underlying `zenoh.Session`, for raw use next to the typed API (benchmarks)."""
+        return self._session
 
     def announce(self) -> None:
         """Declare this node's liveliness token (idempotent).
@@ -329,58 +343,68 @@ class Node:
 
         Malformed or wrong-type payloads are counted, reported as an `Event` and dropped.
         """
+        import zenoh
+
         decode = msgspec.json.Decoder(topic.type).decode
         expected = schema_name(topic.type)
-
         stats = self.stats
+        key = topic.key
 
-        # The per-message path: kept flat (no helper calls) because it runs at up to ~1 M/s.
-        def on_sample(sample: Any) -> None:
-            stats.received += 1
-            payload = sample.payload.to_bytes()
-            try:
-                msg = decode(payload)
-            except msgspec.DecodeError as exc:
-                self._malformed(DecodeError(str(sample.key_expr), expected, str(exc), len(payload)))
-                return
-            try:
-                callback(msg)
-            except Exception as exc:  # a bad callback must not kill the subscription thread
-                self._callback_failed(str(sample.key_expr), exc)
+        # The per-message path, one loop with no helper calls: it runs at up to ~1 M/s.
+        def loop(recv: Callable[[], Any]) -> None:
+            while True:
+                try:
+                    sample = recv()
+                except zenoh.ZError:
+                    return  # channel closed: the subscriber was undeclared
+                stats.received += 1
+                payload = sample.payload.to_bytes()
+                try:
+                    msg = decode(payload)
+                except msgspec.DecodeError as exc:
+                    self._malformed(
+                        DecodeError(str(sample.key_expr), expected, str(exc), len(payload))
+                    )
+                    continue
+                try:
+                    callback(msg)
+                except Exception as exc:  # a bad callback must not kill the subscription thread
+                    self._callback_failed(key, exc)
 
-        return self._add_sub(topic.key, on_sample)
+        return self._add_sub(key, loop)
 
     def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> _Sub:
         """Deliver (key, payload bytes, receive time ns) of every sample on `key` untouched."""
+        import zenoh
 
-        def on_sample(sample: Any) -> None:
-            self.stats.received += 1
-            recv_ns = time.time_ns()
-            self._run_callback(
-                lambda s: callback(str(s.key_expr), s.payload.to_bytes(), recv_ns),
-                sample,
-                key,
-            )
+        stats = self.stats
+        now = time.time_ns
 
-        return self._add_sub(key, on_sample)
+        def loop(recv: Callable[[], Any]) -> None:  # the recorder's path: kept flat too
+            while True:
+                try:
+                    sample = recv()
+                except zenoh.ZError:
+                    return  # channel closed: the subscriber was undeclared
+                stats.received += 1
+                try:
+                    callback(str(sample.key_expr), sample.payload.to_bytes(), now())
+                except Exception as exc:  # a bad callback must not kill the subscription thread
+                    self._callback_failed(key, exc)
 
-    def _declare(self, key: str, on_sample: Callable[[Any], None]) -> _Sub:
+        return self._add_sub(key, loop)
+
+    def _declare(self, key: str, loop: Callable[[Callable[[], Any]], None]) -> _Sub:
         import zenoh
 
         zsub = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(_FIFO_CAPACITY))
-        return _Sub(key, zsub, on_sample)
+        return _Sub(key, zsub, loop)
 
-    def _add_sub(self, key: str, on_sample: Callable[[Any], None]) -> _Sub:
-        sub = self._declare(key, on_sample)
+    def _add_sub(self, key: str, loop: Callable[[Callable[[], Any]], None]) -> _Sub:
+        sub = self._declare(key, loop)
         with self._sub_lock:
             self._subs.append(sub)
         return sub
-
-    def _run_callback(self, callback: Callable[[Any], None], arg: Any, key: str) -> None:
-        try:
-            callback(arg)
-        except Exception as exc:  # a bad callback must not kill the subscription thread
-            self._callback_failed(key, exc)
 
     def _callback_failed(self, key: str, exc: Exception) -> None:
         self.stats.callback_errors += 1
@@ -503,7 +527,7 @@ class Node:
                     return
                 self._pending.resolve(reply)
 
-            self._reply_subs[role] = self._declare(topic.key, on_sample)
+            self._reply_subs[role] = self._declare(topic.key, _each_sample(on_sample))
 
     def request(
         self,

@@ -62,8 +62,11 @@ SCHEMA_VERSION = 1
 """Bumped when a message changes in a way old readers must know about (fields only ever added)."""
 
 
-class Header(msgspec.Struct, frozen=True, kw_only=True):
+class Header(msgspec.Struct, frozen=True, kw_only=True, gc=False):
     """Common header of every message.
+
+    Only strings and integers, so it can never be part of a reference cycle: `gc=False`
+    keeps the garbage collector from tracking one more object per message.
 
     `msg_id` is `<sender>/<seq>`: unique per deployment without a uuid per message.
     `parent_id` is the causal parent (for a reply: the request's `msg_id`).

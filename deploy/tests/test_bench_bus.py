@@ -1,0 +1,29 @@
+"""`triplebus bench bus` end to end: two real processes, every burst complete."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def test_bench_bus_json_reports_every_kind_and_ratio() -> None:
+    # Short bursts: this checks the measurement works (and that no message is lost, which
+    # the benchmark itself verifies burst by burst), not the figures.
+    out = subprocess.run(
+        [sys.executable, "-m", "triplebus.cli", "bench", "bus", "--json",
+         "--seconds", "0.2", "--pings", "50", "--rounds", "2"],
+        capture_output=True, text=True, timeout=240, check=True,
+    )  # fmt: skip
+    figures = json.loads(out.stdout)
+    for kind in ("raw_fifo", "raw_callback", "typed"):
+        for size in (256, 4096):
+            rtt = figures[kind][f"rtt_{size}"]
+            assert 0 < rtt["p50_us"] <= rtt["p99_us"]
+            bursts = figures[kind][f"tput_{size}_bursts"]
+            assert len(bursts) == 2 and min(bursts) > 0
+    assert set(figures["ratios"]) == {
+        f"{what}_{size}_typed_over_{base}"
+        for size in (256, 4096)
+        for what, base in (("rtt_p50", "raw"), ("tput", "raw"), ("tput", "raw_callback"))
+    }
