@@ -125,9 +125,10 @@ def _child(port: int) -> None:
                 sample.payload.to_bytes()  # a consumer needs the bytes of every message
                 c.hit()
 
-            keep.append(
-                _raw_subscribe(node, _raw_key(kind, "ping"), lambda s, p=pong: p(s.payload), kind)
-            )
+            def on_ping(sample: Any, pong: Any = pong) -> None:
+                pong(sample.payload)
+
+            keep.append(_raw_subscribe(node, _raw_key(kind, "ping"), on_ping, kind))
             keep.append(_raw_subscribe(node, _raw_key(kind, "data"), on_data, kind))
         typed_pong = node.publisher(_typed_topic("pong")).put
         done = node.publisher(_typed_topic("done")).put
@@ -187,7 +188,11 @@ class _Parent:
         for kind in ("raw_fifo", "raw_callback"):
             ping_put = _raw_publisher(node, _raw_key(kind, "ping")).put
             data_put = _raw_publisher(node, _raw_key(kind, "data")).put
-            self.ping[kind] = lambda put=ping_put: put(payload)
+
+            def raw_ping(put: Any = ping_put) -> None:
+                put(payload)
+
+            self.ping[kind] = raw_ping
 
             def raw_burst(seconds: float, put: Any = data_put) -> int:
                 sent = 0
