@@ -125,10 +125,10 @@ def _child(port: int) -> None:
                 sample.payload.to_bytes()  # a consumer needs the bytes of every message
                 c.hit()
 
-            def on_ping(sample: Any, pong: Any = pong) -> None:
+            def raw_echo(sample: Any, pong: Any = pong) -> None:
                 pong(sample.payload)
 
-            keep.append(_raw_subscribe(node, _raw_key(kind, "ping"), on_ping, kind))
+            keep.append(_raw_subscribe(node, _raw_key(kind, "ping"), raw_echo, kind))
             keep.append(_raw_subscribe(node, _raw_key(kind, "data"), on_data, kind))
         typed_pong = node.publisher(_typed_topic("pong")).put
         done = node.publisher(_typed_topic("done")).put
