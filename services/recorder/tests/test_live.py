@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import jsonschema
 import msgspec
 from mcap.reader import make_reader
-from recorder_testkit import NS, Recorders, publish_events, wait_until
-from triplebus.runtime import Node
-from triplebus.schemas import ModelConfig, RoleConfig, topics
+from recorder_testkit import NS, Recorders, free_port, publish_events, recorder_toml, wait_until
+from triplebus.runtime import BusConfig, Node, NodeConfig
+from triplebus.schemas import Event, ModelConfig, RoleConfig, topics
 from triplebus.services.recorder import (
     GAPS_METADATA,
     INFO_METADATA,
@@ -131,3 +134,64 @@ def test_recorder_stops_cleanly_even_when_publishing_continues(
     reader = LogReader(out)
     got = sum(1 for m in reader.messages([topics.event(NS, "cli", "pub").key]))
     assert reader.complete and 0 < got <= n
+
+
+def test_recording_router_routes_between_clients_and_records_everything(
+    tmp_path: Path,
+) -> None:
+    """The recorder as the router (deploy/configs/recording-router.toml's shape): two
+    clients talk through it, and what they say is in its file."""
+    port = free_port()
+    out = tmp_path / "router.mcap"
+    conf = recorder_toml(tmp_path / "rr.toml", port, out)
+    conf.write_text(
+        conf.read_text().replace(
+            f'listen = []\nconnect = ["tcp/127.0.0.1:{port}"]',
+            f'mode = "router"\nlisten = ["tcp/127.0.0.1:{port}"]\nconnect = []',
+        )
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "triplebus.services.recorder", "--config", str(conf)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    client = BusConfig(mode="client", listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+    try:
+        wait_until(lambda: _accepts(port) or proc.poll() is not None, 30, "the router's port")
+        assert proc.poll() is None
+        with (
+            Node(NodeConfig(role="cli", ns=NS, instance="a", bus=client, heartbeat_s=0)) as a,
+            Node(NodeConfig(role="cli", ns=NS, instance="b", bus=client, heartbeat_s=0)) as b,
+        ):
+            got: list[Event] = []
+            b.subscribe(topics.event(NS, "cli", "a"), got.append)
+            b.announce()
+            assert a.wait_for_peers("recorder", 1, 20) and a.wait_for_peers("cli", 1, 20)
+            time.sleep(0.3)  # b's subscription reaches a through the router
+            sent = publish_events(a, 40, instance="a")
+            wait_until(lambda: len(got) == 40, 20, "b receiving a's events via the router")
+            wait_until(
+                lambda: any(m.data == sent[-1] for m in LogReader(out).messages()),
+                20,
+                "flushed data",
+            )
+        proc.send_signal(signal.SIGINT)
+        text, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, text
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+    with out.open("rb") as f:
+        stored = [
+            m.data for _, _, m in make_reader(f).iter_messages([topics.event(NS, "cli", "a").key])
+        ]
+    assert stored == sent
+
+
+def _accepts(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), 0.2):
+            return True
+    except OSError:
+        return False

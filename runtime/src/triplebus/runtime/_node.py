@@ -48,6 +48,9 @@ __all__ = ["Node", "NodeStats", "TypedPublisher"]
 log = logging.getLogger("triplebus.node")
 
 _FIFO_CAPACITY = 65536
+
+# A subscription thread's body, given the FIFO's blocking `recv` and its `try_recv`.
+_Loop = Callable[[Callable[[], Any], Callable[[], Any]], None]
 _JOIN_TIMEOUT_S = 5.0
 
 
@@ -71,16 +74,18 @@ class NodeStats(msgspec.Struct, kw_only=True):
 class _Sub:
     """One subscription: a Zenoh subscriber with a FIFO and the thread that drains it.
 
-    `loop(recv)` is the thread's body: it calls `recv()` until that raises `zenoh.ZError`
-    (the channel closed because the subscriber was undeclared) and handles each sample.
+    `loop(recv, try_recv)` is the thread's body: it receives until that raises
+    `zenoh.ZError` (the channel closed because the subscriber was undeclared) and handles
+    each sample.
     """
 
-    def __init__(self, key: str, zsub: Any, loop: Callable[[Callable[[], Any]], None]) -> None:
+    def __init__(self, key: str, zsub: Any, loop: _Loop) -> None:
         self.key = key
         self._sub = zsub
         self._closed = False
+        chan = zsub.handler
         self._thread = threading.Thread(
-            target=loop, args=(zsub.handler.recv,), name=f"sub:{key}", daemon=True
+            target=loop, args=(chan.recv, chan.try_recv), name=f"sub:{key}", daemon=True
         )
         self._thread.start()
 
@@ -96,11 +101,11 @@ class _Sub:
             self._thread.join(_JOIN_TIMEOUT_S)
 
 
-def _each_sample(on_sample: Callable[[Any], None]) -> Callable[[Callable[[], Any]], None]:
+def _each_sample(on_sample: Callable[[Any], None]) -> _Loop:
     """A subscription loop that hands every sample to `on_sample` (low-rate subscriptions)."""
     import zenoh
 
-    def loop(recv: Callable[[], Any]) -> None:
+    def loop(recv: Callable[[], Any], _try_recv: Callable[[], Any]) -> None:
         while True:
             try:
                 sample = recv()
@@ -351,7 +356,7 @@ class Node:
         key = topic.key
 
         # The per-message path, one loop with no helper calls: it runs at up to ~1 M/s.
-        def loop(recv: Callable[[], Any]) -> None:
+        def loop(recv: Callable[[], Any], _try_recv: Callable[[], Any]) -> None:
             while True:
                 try:
                     sample = recv()
@@ -373,34 +378,58 @@ class Node:
 
         return self._add_sub(key, loop)
 
-    def subscribe_raw(self, key: str, callback: Callable[[str, bytes, int], None]) -> _Sub:
-        """Deliver (key, payload bytes, receive time ns) of every sample on `key` untouched."""
+    def subscribe_raw(
+        self, key: str, callback: Callable[[str, bytes, int], None], *, poll_s: float = 0.0
+    ) -> _Sub:
+        """Deliver (key, payload bytes, receive time ns) of every sample on `key` untouched.
+
+        Args:
+            poll_s: 0 wakes the subscription thread per sample. A positive value drains the
+                FIFO in batches at most `poll_s` apart instead: no wake-up per message, so
+                Zenoh's receiving thread never has to wake this one (what a recorder wants:
+                it then costs the publishers' path almost nothing). Nothing is dropped: a
+                full FIFO makes Zenoh wait, as always.
+        """
         import zenoh
 
         stats = self.stats
         now = time.time_ns
 
-        def loop(recv: Callable[[], Any]) -> None:  # the recorder's path: kept flat too
+        def handle(sample: Any) -> None:
+            stats.received += 1
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes(), now())
+            except Exception as exc:  # a bad callback must not kill the subscription thread
+                self._callback_failed(key, exc)
+
+        def blocking(recv: Callable[[], Any], _try_recv: Callable[[], Any]) -> None:
             while True:
                 try:
                     sample = recv()
                 except zenoh.ZError:
                     return  # channel closed: the subscriber was undeclared
-                stats.received += 1
+                handle(sample)
+
+        def polling(_recv: Callable[[], Any], try_recv: Callable[[], Any]) -> None:
+            while True:
                 try:
-                    callback(str(sample.key_expr), sample.payload.to_bytes(), now())
-                except Exception as exc:  # a bad callback must not kill the subscription thread
-                    self._callback_failed(key, exc)
+                    sample = try_recv()
+                except zenoh.ZError:
+                    return  # channel closed: the subscriber was undeclared
+                if sample is None:
+                    time.sleep(poll_s)
+                else:
+                    handle(sample)
 
-        return self._add_sub(key, loop)
+        return self._add_sub(key, blocking if poll_s <= 0 else polling)
 
-    def _declare(self, key: str, loop: Callable[[Callable[[], Any]], None]) -> _Sub:
+    def _declare(self, key: str, loop: _Loop) -> _Sub:
         import zenoh
 
         zsub = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(_FIFO_CAPACITY))
         return _Sub(key, zsub, loop)
 
-    def _add_sub(self, key: str, loop: Callable[[Callable[[], Any]], None]) -> _Sub:
+    def _add_sub(self, key: str, loop: _Loop) -> _Sub:
         sub = self._declare(key, loop)
         with self._sub_lock:
             self._subs.append(sub)

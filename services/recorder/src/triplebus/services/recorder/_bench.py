@@ -39,8 +39,12 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _bus(port: int, listen: bool) -> BusConfig:
+def _bus(port: int, listen: bool, mode: str = "peer") -> BusConfig:
     ep = f"tcp/127.0.0.1:{port}"
+    if mode == "client":  # through a router listening on `port`
+        return BusConfig(mode="client", listen=[], connect=[ep])
+    if mode == "router":
+        return BusConfig(mode="router", listen=[ep], connect=[])
     # The connecting side also listens (ephemeral loopback port) so gossip meshes every peer:
     # Zenoh peers do not route for each other, a recorder must reach each publisher directly.
     if listen:
@@ -48,9 +52,9 @@ def _bus(port: int, listen: bool) -> BusConfig:
     return BusConfig(listen=["tcp/127.0.0.1:0"], connect=[ep])
 
 
-def _node(role: str, port: int, listen: bool, instance: str = "") -> Node:
+def _node(role: str, port: int, listen: bool, instance: str = "", mode: str = "peer") -> Node:
     return Node(
-        NodeConfig(role=role, ns=NS, instance=instance, bus=_bus(port, listen), heartbeat_s=0)
+        NodeConfig(role=role, ns=NS, instance=instance, bus=_bus(port, listen, mode), heartbeat_s=0)
     )
 
 
@@ -122,7 +126,7 @@ def _worker_rec(a: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     with _node("recorder", a.port, a.listen) as node:
         rec = Recorder(cfg, instance=node.instance)
-        node.subscribe_raw(topics.everything(NS), rec.submit)
+        node.subscribe_raw(topics.everything(NS), rec.submit, poll_s=cfg.poll_s)
         node.announce()
         while not stop.wait(0.1):
             _line(
@@ -139,7 +143,7 @@ def _worker_rec(a: argparse.Namespace) -> int:
 
 def _worker_null(a: argparse.Namespace) -> int:
     """A second subscriber to everything that does nothing: Zenoh's fan-out cost alone."""
-    with _node("recorder", a.port, a.listen, "benchnull") as node:
+    with _node("recorder", a.port, a.listen, "benchnull", a.mode) as node:
         node.subscribe_raw(topics.everything(NS), lambda _k, _p, _t: None)
         node.announce()
         sys.stdin.readline()
@@ -148,7 +152,7 @@ def _worker_null(a: argparse.Namespace) -> int:
 
 def _worker_echo(a: argparse.Namespace) -> int:
     """Republish every ping as a pong."""
-    with _node("cli", a.port, True, "benchecho") as node:
+    with _node("cli", a.port, a.mode == "peer", "benchecho", a.mode) as node:
         pong = topics.event(NS, "cli", "pong").key
         node.subscribe_raw(
             topics.event(NS, "cli", "ping").key, lambda _k, p, _t: node.publish_raw(pong, p)
@@ -264,73 +268,130 @@ def _pings(node: Node, n: int) -> list[float]:
     return rtts
 
 
-def bench_latency(n: int, tmp: Path) -> dict[str, Any]:
+# Latency setups: (name, topology, what else is on the bus). In the peer topology every
+# subscriber is one more direct link for each publisher; in the router topology publishers
+# send to the router only, and a recorder that *is* the router adds no link at all.
+_SETUPS = (
+    ("peers", "peer", ""),
+    ("peers + do-nothing subscriber", "peer", "null"),
+    ("peers + recorder", "peer", "recorder"),
+    ("router", "router", "router"),
+    ("router + recorder as a client", "router", "router+recorder"),
+    ("recording router", "router", "recording-router"),
+)
+
+
+def _wait_port(port: int, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.2):
+            return
+        time.sleep(0.05)
+    raise RuntimeError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+
+
+def _recorder_proc(toml: Path) -> subprocess.Popen[Any]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "triplebus.services.recorder", "--config", str(toml)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def _one_setup(extra: str, topology: str, n: int, tmp: Path) -> list[float]:
     port = _free_port()
+    client = topology == "router"
     with _procs() as ps:
-        echo = _spawn("echo", "--port", str(port))
+        if extra.startswith("router"):
+            ps.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "triplebus.cli", "router", "--listen",
+                     f"tcp/127.0.0.1:{port}"],
+                    stdout=subprocess.DEVNULL,
+                )
+            )  # fmt: skip
+        elif extra == "recording-router":
+            toml = _rec_toml(tmp / "lat.toml", port, tmp / "latency.mcap", mode="router")
+            ps.append(_recorder_proc(toml))
+        if client:
+            _wait_port(port, 30)
+        echo = _spawn("echo", "--port", str(port), "--mode", "client" if client else "peer")
         ps.append(echo)
-        with _node("cli", port, False, "benchping") as node:
-            node.wait_for_peers("cli", 1, timeout=30)
-            node.wait_for_peers("cli", 2, timeout=2)
-            base = _pings(node, n)
-            null = _spawn("null", "--port", str(port))
-            ps.append(null)
-            node.wait_for_peers("recorder", 1, timeout=30)
-            with_null = _pings(node, n)
-            assert null.stdin
-            null.stdin.write("\n")
-            null.stdin.flush()
-            null.wait(timeout=30)
-            _wait_gone(node, "recorder", 10)
-            rec = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "triplebus.services.recorder",
-                    "--config",
-                    str(_rec_toml(tmp / "lat.toml", port, tmp / "latency.mcap")),
-                ],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
+        if not client:
+            _wait_port(port, 30)
+        if extra == "null":
+            ps.append(_spawn("null", "--port", str(port)))
+        elif extra in ("recorder", "router+recorder"):
+            mode = "client" if client else "peer"
+            ps.append(
+                _recorder_proc(_rec_toml(tmp / "lat.toml", port, tmp / "lat.mcap", mode=mode))
             )
-            ps.append(rec)
-            node.wait_for_peers("recorder", 1, timeout=30)
-            with_rec = _pings(node, n)
-            rec.send_signal(signal.SIGINT)
-            rec.wait(timeout=30)
-        assert echo.stdin
-        echo.stdin.write("\n")
-        echo.stdin.flush()
+        try:
+            with _node("cli", port, False, "benchping", "client" if client else "peer") as node:
+                if not node.wait_for_peers("cli", 1, timeout=30):
+                    raise RuntimeError("the echo worker did not come up")
+                if extra not in ("", "router") and not node.wait_for_peers("recorder", 1, 30):
+                    raise RuntimeError(f"the {extra} did not come up")
+                time.sleep(0.3)  # let every subscription reach every publisher
+                return _pings(node, n)
+        finally:
+            for p in ps:
+                if p.stdin is not None:
+                    with contextlib.suppress(OSError):
+                        p.stdin.write("\n")
+                        p.stdin.flush()
+                else:
+                    p.send_signal(signal.SIGINT)
+            for p in ps:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.wait(timeout=30)
 
-    def q(xs: list[float], p: float) -> float:
-        return statistics.quantiles(xs, n=100)[int(p) - 1] if len(xs) > 2 else float("nan")
 
-    b50, r50 = statistics.median(base), statistics.median(with_rec)
-    n50 = statistics.median(with_null)
+def bench_latency(n: int, tmp: Path, rounds: int = 3) -> dict[str, Any]:
+    """Round-trip latency of 256 B ping/pong in each setup of `_SETUPS`.
+
+    Rounds interleave the setups (each round starts every setup afresh) and the median over
+    rounds of each setup's p50 is reported, so a load burst on the host does not land on one
+    setup only.
+    """
+    p50s: dict[str, list[float]] = {name: [] for name, _, _ in _SETUPS}
+    p99s: dict[str, list[float]] = {name: [] for name, _, _ in _SETUPS}
+    for _ in range(rounds):
+        for name, topology, extra in _SETUPS:
+            rtts = _one_setup(extra, topology, n, tmp)
+            if len(rtts) < n // 2:
+                raise RuntimeError(f"{name}: only {len(rtts)} of {n} pings came back")
+            p50s[name].append(statistics.median(rtts))
+            p99s[name].append(statistics.quantiles(rtts, n=100)[98])
+    p50 = {k: statistics.median(v) for k, v in p50s.items()}
+    p99 = {k: statistics.median(v) for k, v in p99s.items()}
+
+    def over(name: str, base: str) -> float:
+        return 100.0 * (p50[name] - p50[base]) / p50[base]
+
     return {
         "pings": n,
-        "rtt_p50_us_without": b50,
-        "rtt_p99_us_without": q(base, 99),
-        "rtt_p50_us_null_subscriber": n50,
-        "rtt_p99_us_null_subscriber": q(with_null, 99),
-        "rtt_p50_us_with": r50,
-        "rtt_p99_us_with": q(with_rec, 99),
-        "overhead_p50_pct": 100.0 * (r50 - b50) / b50,
-        "overhead_p50_pct_vs_null_subscriber": 100.0 * (r50 - n50) / n50,
+        "rounds": rounds,
+        "rtt_p50_us": p50,
+        "rtt_p99_us": p99,
+        "rtt_p50_us_rounds": p50s,
+        # The embedded default: peers on loopback, the recorder one more peer.
+        "overhead_p50_pct": over("peers + recorder", "peers"),
+        "overhead_p50_pct_null_subscriber": over("peers + do-nothing subscriber", "peers"),
+        "overhead_p50_pct_recorder_client": over("router + recorder as a client", "router"),
+        "overhead_p50_pct_recording_router": over("recording router", "router"),
     }
 
 
-def _wait_gone(node: Node, role: str, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while node.peers(role) and time.monotonic() < deadline:
-        time.sleep(0.02)
-
-
-def _rec_toml(path: Path, port: int, out: Path, flush_s: float = 0.5) -> Path:
+def _rec_toml(path: Path, port: int, out: Path, flush_s: float = 0.5, mode: str = "peer") -> Path:
+    bus = {
+        "peer": f'listen = ["tcp/127.0.0.1:0"]\nconnect = ["tcp/127.0.0.1:{port}"]\n',
+        "client": f'mode = "client"\nlisten = []\nconnect = ["tcp/127.0.0.1:{port}"]\n',
+        "router": f'mode = "router"\nlisten = ["tcp/127.0.0.1:{port}"]\nconnect = []\n',
+    }[mode]
     path.write_text(
         f'path = {json.dumps(str(out))}\nflush_s = {flush_s}\n[node]\nrole = "recorder"\n'
-        f'ns = "{NS}"\nheartbeat_s = 0\n[node.bus]\nlisten = ["tcp/127.0.0.1:0"]\n'
-        f'connect = ["tcp/127.0.0.1:{port}"]\n'
+        f'ns = "{NS}"\nheartbeat_s = 0\n[node.bus]\n{bus}'
     )
     return path
 
@@ -411,6 +472,8 @@ def main(*, seconds: float = 10.0, as_json: bool = False, size: int = 256) -> in
     res["pass"] = {
         "throughput": t["lost"] == 0 and t["recorded_msg_s"] >= _TARGETS["throughput_msg_s"],
         "latency": lat["overhead_p50_pct"] <= _TARGETS["latency_overhead_pct"],
+        "latency_recording_router": lat["overhead_p50_pct_recording_router"]
+        <= _TARGETS["latency_overhead_pct"],
         "kill9": k["recovered_of_older_than_1s_pct"] >= _TARGETS["recovered_pct"],
     }
     if as_json:
@@ -436,35 +499,36 @@ def main(*, seconds: float = 10.0, as_json: bool = False, size: int = 256) -> in
         "✓" if t["lost"] == 0 else "✗",
     )
     tb.add_row("publisher rate", f"{t['publisher_msg_s']:,.0f} msg/s", "", "")
+    for name, _, _ in _SETUPS:
+        tb.add_row(
+            f"RTT p50 / p99: {name}",
+            f"{lat['rtt_p50_us'][name]:.0f} / {lat['rtt_p99_us'][name]:.0f} µs",
+            "",
+            "",
+        )
     tb.add_row(
-        "RTT p50 without / with",
-        f"{lat['rtt_p50_us_without']:.0f} / {lat['rtt_p50_us_with']:.0f} µs",
+        "added by a do-nothing subscriber (peers)",
+        f"{lat['overhead_p50_pct_null_subscriber']:+.1f} %",
         "",
         "",
     )
     tb.add_row(
-        "RTT p99 without / with",
-        f"{lat['rtt_p99_us_without']:.0f} / {lat['rtt_p99_us_with']:.0f} µs",
-        "",
-        "",
-    )
-    tb.add_row(
-        "RTT p50 with a do-nothing subscriber",
-        f"{lat['rtt_p50_us_null_subscriber']:.0f} µs",
-        "",
-        "",
-    )
-    tb.add_row(
-        "overhead vs do-nothing subscriber",
-        f"{lat['overhead_p50_pct_vs_null_subscriber']:+.1f} %",
-        "",
-        "",
-    )
-    tb.add_row(
-        "latency overhead (p50)",
+        "added by the recorder (peers, the default)",
         f"{lat['overhead_p50_pct']:+.1f} %",
         f"<= {_TARGETS['latency_overhead_pct']:g} %",
         "✓" if p["latency"] else "✗",
+    )
+    tb.add_row(
+        "added by the recorder as a router client",
+        f"{lat['overhead_p50_pct_recorder_client']:+.1f} %",
+        "",
+        "",
+    )
+    tb.add_row(
+        "added by recording in the router",
+        f"{lat['overhead_p50_pct_recording_router']:+.1f} %",
+        f"<= {_TARGETS['latency_overhead_pct']:g} %",
+        "✓" if p["latency_recording_router"] else "✗",
     )
     tb.add_row(
         "kill -9: recovered (sent > 1 s before kill)",
@@ -487,6 +551,7 @@ def _worker_main(argv: list[str]) -> int:
     p.add_argument("worker", choices=["pub", "rec", "echo", "null"])
     p.add_argument("--port", type=int, required=True)
     p.add_argument("--listen", action="store_true")
+    p.add_argument("--mode", choices=["peer", "client"], default="peer")
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--size", type=int, default=256)
     p.add_argument("--rate", type=int, default=0)

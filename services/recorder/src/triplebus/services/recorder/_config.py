@@ -33,6 +33,11 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         compression: chunk compression.
         queue_limit: messages buffered between the bus and the writer before the bus
             subscription is slowed down (Zenoh's backpressure then reaches the publishers).
+        poll_s: the subscription takes messages from Zenoh in batches at most this far
+            apart instead of being woken per message, which keeps the recorder off the
+            publishers' path; a message's log time is when the recorder took it, so at
+            most this much after it arrived (its publish time is the sender's, exact).
+            0 wakes per message.
     """
 
     node: NodeConfig = msgspec.field(default_factory=_recorder_node)
@@ -45,9 +50,12 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     flush_s: float = 0.5
     compression: Literal["zstd", "none"] = "zstd"
     queue_limit: int = 20000
+    poll_s: float = 0.002
 
     def __post_init__(self) -> None:
         if not 0 < self.flush_s <= 1.0:
             raise ValueError(f"flush_s must be in (0, 1] seconds, got {self.flush_s}")
+        if not 0 <= self.poll_s <= 0.1:
+            raise ValueError(f"poll_s must be in [0, 0.1] seconds, got {self.poll_s}")
         if self.rotate_bytes < 0 or self.rotate_s < 0 or self.chunk_bytes <= 0:
             raise ValueError("rotate_bytes, rotate_s must be >= 0 and chunk_bytes > 0")

@@ -268,7 +268,7 @@ def run(config: RecorderConfig, *, ready: threading.Event | None = None) -> int:
             for role in topics.ROLES:
                 for inst in node.peers(role):
                     rec.peer(role, inst, True)
-            node.subscribe_raw(topics.everything(node.ns), rec.submit)
+            node.subscribe_raw(topics.everything(node.ns), rec.submit, poll_s=config.poll_s)
             node.announce()
             log.info("recording %s to %s", topics.everything(node.ns), rec.current)
             print(f"recording {topics.everything(node.ns)} -> {rec.current}", flush=True)
