@@ -20,6 +20,16 @@ def test_deployment_and_role_configs_load() -> None:
         assert cfg.model.backend == "openai"
 
 
+def test_recording_router_config_is_a_router_on_the_default_hub() -> None:
+    from triplebus.runtime import DEFAULT_HUB
+    from triplebus.services.recorder import RecorderConfig
+
+    cfg = load_config(RecorderConfig, CONFIGS / "recording-router.toml")
+    assert cfg.node.role == "recorder" and cfg.node.bus.mode == "router"
+    assert cfg.node.bus.listen == [DEFAULT_HUB] and cfg.node.bus.connect == []
+    assert not cfg.node.bus.multicast_scouting
+
+
 @pytest.mark.parametrize("name", ["router.json5", "router-secure.json5"])
 def test_router_configs_parse_as_zenoh_configs(name: str) -> None:
     import zenoh
