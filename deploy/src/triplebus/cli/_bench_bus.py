@@ -161,6 +161,11 @@ def _child(port: int) -> None:
 
 
 class _Parent:
+    """The measuring side: one pong/done receiver per kind, senders bound per payload size.
+
+    Declared Zenoh subscribers are kept in `keep`: one that is garbage-collected is undeclared.
+    """
+
     def __init__(self, node: Node) -> None:
         self.node = node
         self.got = threading.Event()

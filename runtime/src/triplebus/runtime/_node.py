@@ -48,10 +48,10 @@ __all__ = ["Node", "NodeStats", "TypedPublisher"]
 log = logging.getLogger("triplebus.node")
 
 _FIFO_CAPACITY = 65536
+_JOIN_TIMEOUT_S = 5.0
 
 # A subscription thread's body, given the FIFO's blocking `recv` and its `try_recv`.
 _Loop = Callable[[Callable[[], Any], Callable[[], Any]], None]
-_JOIN_TIMEOUT_S = 5.0
 
 
 def _hard_exit(instance: str, grace: float) -> None:
@@ -385,10 +385,10 @@ class Node:
 
         Args:
             poll_s: 0 wakes the subscription thread per sample. A positive value drains the
-                FIFO in batches at most `poll_s` apart instead: no wake-up per message, so
-                Zenoh's receiving thread never has to wake this one (what a recorder wants:
-                it then costs the publishers' path almost nothing). Nothing is dropped: a
-                full FIFO makes Zenoh wait, as always.
+                FIFO in batches at most `poll_s` apart instead, so Zenoh's receiving thread
+                never has to wake this one per message (the recorder's choice: in a router
+                process that thread is the one forwarding to everyone else). Nothing is
+                dropped: a full FIFO makes Zenoh wait, as always.
         """
         import zenoh
 

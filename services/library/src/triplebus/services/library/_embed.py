@@ -271,9 +271,8 @@ class MiniLMEmbedder:
         with torch.inference_mode():
             if self._direct is not None:
                 feats = self._features(text)
-                pooled = self._traced(*feats) if self._traced is not None else None
-                if pooled is None:
-                    pooled = self._eager_mean(feats)
+                fast = self._traced
+                pooled = fast(*feats) if fast is not None else self._eager_mean(feats)
                 vec = pooled.float().cpu().numpy()
             else:
                 features = self._model.preprocess([text])

@@ -34,9 +34,9 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
         queue_limit: messages buffered between the bus and the writer before the bus
             subscription is slowed down (Zenoh's backpressure then reaches the publishers).
         poll_s: the subscription takes messages from Zenoh in batches at most this far
-            apart instead of being woken per message, which keeps the recorder off the
-            publishers' path; a message's log time is when the recorder took it, so at
-            most this much after it arrived (its publish time is the sender's, exact).
+            apart instead of being woken per message (fewer wake-ups competing with the
+            roles for CPU); a message's log time is when the recorder took it, so at most
+            this much after it arrived (its publish time is the sender's, exact).
             0 wakes per message.
     """
 
