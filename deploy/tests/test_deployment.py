@@ -50,3 +50,70 @@ def test_children_die_when_the_controller_is_killed(tmp_path: Path) -> None:
     while any(_alive(p) for p in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(p) for p in pids), "children outlived a SIGKILLed controller"
+
+
+def test_ready_means_the_recorder_is_linked_to_every_process(tmp_path: Path) -> None:
+    """Liveliness at the controller is not enough: peers mesh through gossip afterwards, and
+    a peer without a link to the recorder is not recorded. `wait_ready` waits for the link."""
+    from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
+    from triplebus.schemas import Status, topics
+
+    roles = ("recorder", "simplifier", "solver", "summarizer")
+    cfg = DeploymentConfig(
+        ns="mesh",
+        hub=free_hub(),
+        run_dir=str(tmp_path),
+        processes=[ProcSpec(role=r) for r in roles],
+    )
+    dep = Deployment(cfg)
+    with dep.controller() as node:
+        beats: list[Status] = []
+        node.subscribe(topics.status_pattern("mesh", "recorder"), beats.append)
+        dep.start()
+        try:
+            dep.wait_ready(node)
+            deadline = time.monotonic() + 5  # our own subscription may deliver a bit later
+            while not any(b.seen == len(roles) - 1 for b in beats):
+                assert time.monotonic() < deadline, [b.seen for b in beats]
+                time.sleep(0.02)
+        finally:
+            dep.stop()
+
+
+def test_waiting_for_the_recorder_links_is_bounded_and_follows_its_heartbeat(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    import threading
+
+    from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
+    from triplebus.runtime import BusConfig, Node, NodeConfig
+    from triplebus.schemas import Status, topics
+
+    hub = free_hub()
+    cfg = DeploymentConfig(ns="links", hub=hub, run_dir=str(tmp_path), processes=[
+        ProcSpec(role="recorder"), ProcSpec(role="solver", count=2)])  # fmt: skip
+    dep = Deployment(cfg)
+    want = dep.expected()
+    bus = BusConfig(listen=[], connect=[hub])
+    with (
+        dep.controller() as node,
+        Node(NodeConfig(role="recorder", ns="links", instance="r", bus=bus, heartbeat_s=0)) as rec,
+    ):
+        beat = rec.publisher(topics.status("links", "recorder", "r")).put
+
+        def heartbeats(seen: list[int]) -> None:
+            for n in seen:
+                beat(Status(header=rec.header(), role="recorder", instance="r", seen=n))
+                time.sleep(0.3)
+
+        time.sleep(0.5)  # the controller's status subscription reaches the fake recorder
+        t0 = time.monotonic()
+        threading.Thread(target=heartbeats, args=([1, 1, 2],), daemon=True).start()
+        dep._wait_recorder_links(node, want, time.monotonic() + 10)
+        waited = time.monotonic() - t0
+        assert 0.5 <= waited < 5, waited  # returned at the third beat (seen 2 = both solvers)
+        t0 = time.monotonic()
+        threading.Thread(target=heartbeats, args=([1, 1, 1, 1],), daemon=True).start()
+        dep._wait_recorder_links(node, want, time.monotonic() + 1.0)
+        assert 0.9 <= time.monotonic() - t0 < 3  # never linked: gave up at the deadline
+    assert "the recorder sees" in caplog.text

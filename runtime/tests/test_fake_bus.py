@@ -181,3 +181,15 @@ def test_on_peer_reports_nodes_already_alive_then_changes() -> None:
     assert events == [("sim", "w1", True)]
     early.close()
     assert events[-1] == ("sim", "w1", False)
+
+
+def test_peer_table_counts_everyone_but_the_asker() -> None:
+    from triplebus.runtime._bus import PeerTable
+
+    t = PeerTable()
+    for role, inst in (("solver", "s1"), ("solver", "s2"), ("recorder", "r1")):
+        t.update(role, inst, True)
+    assert t.count() == 3 and t.count(but=("recorder", "r1")) == 2
+    assert t.count(but=("recorder", "elsewhere")) == 3
+    t.update("solver", "s2", False)
+    assert t.count(but=("recorder", "r1")) == 1

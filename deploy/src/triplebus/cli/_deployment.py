@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import json
+import logging
 import os
 import signal
 import socket
@@ -31,6 +32,8 @@ __all__ = [
     "free_hub",
     "model_overrides",
 ]
+
+log = logging.getLogger("triplebus.deploy")
 
 MODULES: dict[str, str] = {
     "recorder": "triplebus.services.recorder",
@@ -197,10 +200,52 @@ class Deployment:
                 on_progress(sum(min(have[r], want[r]) for r in want), sum(want.values()))
             missing = {r: want[r] - have[r] for r in want if have[r] < want[r]}
             if not missing:
+                if "recorder" in want:
+                    self._wait_recorder_links(node, want, deadline)
                 return
             if time.monotonic() > deadline:
                 raise RuntimeError(f"not up within the timeout: {missing}; see {self.log_dir}")
             time.sleep(0.1)
+
+    def _wait_recorder_links(self, node: Node, want: dict[str, int], deadline: float) -> None:
+        """Wait (bounded) until each recorder has a link to every other process.
+
+        The controller sees everyone because everyone connects to it, but peers mesh through
+        gossip a little later, and a peer not yet linked to the recorder is not recorded
+        (peers do not route for each other). Each recorder's heartbeat says how many nodes
+        it sees; when one does not see all in time, this warns instead of failing.
+        """
+        import threading
+
+        from triplebus.schemas import Status, topics
+
+        need = sum(want.values()) - 1
+        seen: dict[str, int] = {}
+        cond = threading.Condition()
+
+        def on_status(msg: Status) -> None:
+            with cond:
+                seen[msg.instance] = msg.seen
+                cond.notify_all()
+
+        def linked() -> bool:
+            return sum(1 for n in seen.values() if n >= need) >= want["recorder"]
+
+        sub = node.subscribe(topics.status_pattern(self.cfg.ns, "recorder"), on_status)
+        try:
+            with cond:
+                cond.wait_for(
+                    linked, max(0.0, min(deadline, time.monotonic() + 15) - time.monotonic())
+                )
+                if not linked():
+                    log.warning(
+                        "the recorder sees %s of the %d other processes; traffic of the rest "
+                        "is not recorded until they link",
+                        seen or "none",
+                        need,
+                    )
+        finally:
+            sub.close()
 
     def alive(self) -> list[str]:
         return [n for n, p, _ in self.procs if p.poll() is None]

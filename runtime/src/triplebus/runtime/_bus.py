@@ -160,6 +160,12 @@ class PeerTable:
         with self._lock:
             return list(self._alive.get(role, ()))
 
+    def count(self, but: tuple[str, str] | None = None) -> int:
+        """Live instances of all roles, not counting `but` (role, instance)."""
+        with self._lock:
+            n = sum(len(v) for v in self._alive.values())
+            return n - (but is not None and but[1] in self._alive.get(but[0], ()))
+
     def is_alive(self, role: str, instance: str) -> bool:
         with self._lock:
             return instance in self._alive.get(role, ())

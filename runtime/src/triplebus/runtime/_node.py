@@ -628,6 +628,7 @@ class Node:
                         in_flight=s.in_flight,
                         handled=s.handled,
                         dropped=s.dropped_malformed,
+                        seen=self._peers.count(but=(self.role, self.instance)),
                     ),
                 )
             except zenoh.ZError:

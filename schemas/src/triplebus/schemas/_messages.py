@@ -478,3 +478,6 @@ class Status(Message, frozen=True, kw_only=True):
     handled: int = 0
     dropped: int = 0
     model: str = ""
+    # Other nodes this one sees through liveliness. Among peers that is exactly the nodes it
+    # has a direct link to, i.e. whose traffic reaches it (peers do not route for each other).
+    seen: int = 0

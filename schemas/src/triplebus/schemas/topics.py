@@ -48,6 +48,7 @@ __all__ = [
     "scene",
     "skill_verdict",
     "status",
+    "status_pattern",
     "submit",
     "type_for_key",
 ]
@@ -165,6 +166,11 @@ def event(ns: str, role: str, instance: str) -> Topic:
 
 def status(ns: str, role: str, instance: str) -> Topic:
     return Topic(_k(ns, "status", role, instance), m.Status)
+
+
+def status_pattern(ns: str, role: str) -> Topic:
+    """Heartbeats of every instance of `role`."""
+    return Topic(_k(ns, "status", role) + "/*", m.Status)
 
 
 def alive(ns: str, role: str, instance: str) -> str:
