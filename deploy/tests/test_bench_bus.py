@@ -13,8 +13,9 @@ def test_bench_bus_json_reports_every_kind_and_ratio() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "triplebus.cli", "bench", "bus", "--json",
          "--seconds", "0.2", "--pings", "50", "--rounds", "2"],
-        capture_output=True, text=True, timeout=240, check=True,
+        capture_output=True, text=True, timeout=240,
     )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
     figures = json.loads(out.stdout)
     for kind in ("raw_fifo", "raw_callback", "typed"):
         for size in (256, 4096):

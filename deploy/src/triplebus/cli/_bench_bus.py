@@ -173,17 +173,18 @@ class _Parent:
         self.keep: list[Any] = []
         self.ping: dict[str, Callable[[], None]] = {}
         self.burst: dict[str, Callable[[float], int]] = {}
-        for kind in ("raw_fifo", "raw_callback"):
-            self.keep.append(
-                _raw_subscribe(node, _raw_key(kind, "pong"), lambda _s: self.got.set(), kind)
-            )
-        node.subscribe(_typed_topic("pong"), lambda _m: self.got.set())
 
         def on_done(msg: Event) -> None:
             self.reports.append(msg)
             self.got.set()
 
+        # Declared before the pongs: once `handshake` has a pong back, the child knows this.
         node.subscribe(_typed_topic("done"), on_done)
+        for kind in ("raw_fifo", "raw_callback"):
+            self.keep.append(
+                _raw_subscribe(node, _raw_key(kind, "pong"), lambda _s: self.got.set(), kind)
+            )
+        node.subscribe(_typed_topic("pong"), lambda _m: self.got.set())
         self._stop = node.publisher(_typed_topic("stop")).put
 
     def prepare(self, size: int) -> None:
@@ -226,6 +227,20 @@ class _Parent:
             return sent
 
         self.burst["typed"] = typed_burst
+
+    def handshake(self, timeout: float = 30.0) -> None:
+        """Ping each kind until it answers: subscription declarations take a moment to
+        reach the other session (longer on a loaded host), and a sleep is only a guess."""
+        deadline = time.monotonic() + timeout
+        for kind in _KINDS:
+            while True:
+                self.got.clear()
+                self.ping[kind]()
+                if self.got.wait(0.2):
+                    break
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{kind}: no pong within {timeout} s")
+        time.sleep(0.05)  # let a late duplicate answer of the handshake land before timing
 
     def rtts(self, pings: int) -> dict[str, list[int]]:
         out: dict[str, list[int]] = {k: [] for k in _KINDS}
@@ -277,10 +292,10 @@ def _measure(seconds: float, pings: int, rounds: int, progress: Callable[[str], 
             if not node.wait_for_peers(_CHILD_ROLE, 1, 30):
                 raise RuntimeError("bench child did not come up within 30 s")
             parent = _Parent(node)
-            time.sleep(0.3)  # let the child's subscriptions reach this session
             figures: dict[str, dict[str, Any]] = {k: {} for k in _KINDS}
             for size in _SIZES:
                 parent.prepare(size)
+                parent.handshake()
                 progress(f"{size} B: {pings} interleaved round trips per kind")
                 for kind, ns in parent.rtts(pings).items():
                     figures[kind][f"rtt_{size}"] = _percentiles(ns)
