@@ -145,5 +145,15 @@ def test_peers_command_lists_live_nodes(procs: list[Proc]) -> None:
              "--connect", f"tcp/127.0.0.1:{port}"],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        assert json.loads(out.stdout) == {"recorder": ["r1"], "sim": ["w1"]}
+        # --links: each node's heartbeat says how many others it sees; here all are meshed.
+        out = subprocess.run(
+            [sys.executable, "-m", "triplebus.cli", "peers", "--json", "--links", "--ns", "t",
+             "--connect", f"tcp/127.0.0.1:{port}"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
     assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout) == {"recorder": ["r1"], "sim": ["w1"]}
+    links = json.loads(out.stdout)
+    assert links["nodes"] == {"recorder": ["r1"], "sim": ["w1"]}
+    assert links["sees"] == {"r1": links["others"], "w1": links["others"]}, links

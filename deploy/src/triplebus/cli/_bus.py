@@ -75,8 +75,6 @@ def _peers(args: argparse.Namespace) -> int:
         first = threading.Event()
 
         def on_peer(role: str, instance: str, alive: bool) -> None:
-            if role == "cli":
-                return
             insts = found.setdefault(role, set())
             (insts.add if alive else insts.discard)(instance)
             first.set()
@@ -86,15 +84,47 @@ def _peers(args: argparse.Namespace) -> int:
         node.on_peer(on_peer)
         if first.wait(args.wait):
             time.sleep(0.3)
-        seen = {role: sorted(insts) for role, insts in sorted(found.items()) if insts}
+        listed = {r: sorted(i) for r, i in sorted(found.items()) if i and r != "cli"}
+        sees = _links(node, args.ns, found, args.wait) if args.links else {}
+        others = sum(len(i) for i in found.values()) - 1
         if args.json:
-            print(json.dumps(seen))
+            print(
+                json.dumps(
+                    {"nodes": listed, "sees": sees, "others": others} if args.links else listed
+                )
+            )
         else:
-            for role, insts in seen.items():
-                print(f"{role:12s} {' '.join(insts)}")
-            if not seen:
+            for role, insts in listed.items():
+                shown = [i if i not in sees else f"{i} (sees {sees[i]}/{others})" for i in insts]
+                print(f"{role:12s} {' '.join(shown)}")
+            if not listed:
                 print("no triplebus nodes seen", file=sys.stderr)
+            partial = sorted(i for i, n in sees.items() if n < others)
+            if partial:
+                print(
+                    f"not linked to every node: {', '.join(partial)} (among peers, traffic "
+                    "between unlinked nodes does not flow; check listen endpoints and gossip)",
+                    file=sys.stderr,
+                )
     return 0
+
+
+def _links(node: Node, ns: str, found: dict[str, set[str]], wait: float) -> dict[str, int]:
+    """Each node's own count of the nodes it sees, from one heartbeat of each (bounded)."""
+    from triplebus.schemas import Status, topics
+
+    sees: dict[str, int] = {}
+    want = {i for insts in found.values() for i in insts}
+
+    def on_status(msg: Status) -> None:
+        sees[msg.instance] = msg.seen
+
+    for role in found:
+        node.subscribe(topics.status_pattern(ns, role), on_status)
+    deadline = time.monotonic() + wait + 1.5  # heartbeats come every second by default
+    while not want <= set(sees) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return dict(sorted(sees.items()))
 
 
 def add_bus_args(p: argparse.ArgumentParser) -> None:
@@ -139,6 +169,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     add_bus_args(p)
     p.add_argument("--wait", type=float, default=2.0, help="seconds to wait for the first node")
+    p.add_argument(
+        "--links",
+        action="store_true",
+        help="also show how many other nodes each one sees (from its heartbeat): among "
+        "peers, a node that does not see everyone neither sends to nor hears from the rest",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_peers)
 
