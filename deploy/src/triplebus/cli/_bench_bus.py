@@ -77,12 +77,16 @@ def _raw_subscribe(node: Node, key: str, fn: Callable[[Any], None], kind: str) -
         return session.declare_subscriber(key, fn)
     sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(65536))
 
-    def pump(h: Any = sub.handler) -> None:
+    def pump(recv: Any = sub.handler.recv, try_recv: Any = sub.handler.try_recv) -> None:
+        # The runtime's own drain: take what is queued, block only on an empty FIFO.
         while True:
             try:
-                fn(h.recv())
+                sample = try_recv()
+                if sample is None:
+                    sample = recv()
             except zenoh.ZError:
                 return
+            fn(sample)
 
     threading.Thread(target=pump, name=f"raw:{key}", daemon=True).start()
     return sub
