@@ -100,7 +100,7 @@ def test_killed_process_is_detected_through_liveliness_and_fails_pending(procs: 
 
         t = threading.Thread(target=ask)
         t.start()
-        time.sleep(0.2)  # the request is in flight (no readiness signal exists for "mid-handler")
+        victim.expect("started")  # the request is mid-handler
         victim.kill9()
         assert left.wait(2.0), "kill -9 not detected through liveliness within 2 s"
         t.join(5)
@@ -118,14 +118,24 @@ def test_malformed_payload_does_not_kill_the_receiver(procs: list[Proc]) -> None
         got = threading.Event()
         me.subscribe(topics.event("t", "sim", "w1"), lambda e: (events.append(e), got.set()))
         key = topics.rpc_request("t", "sim", "w1").key
-        time.sleep(0.2)  # subscription declaration reaches the sim before the garbage does
-        for garbage in (b"\xff\xfe", b"{}", b'{"type":"ExecuteRequest"}', b"[1,2,3]"):
-            me.publish_raw(key, garbage)
-        assert got.wait(10)
+        # Probe until the sim's first error event arrives: then our event subscription has
+        # reached the sim, and every later event will be seen.
+        deadline = time.monotonic() + 15
+        while not got.wait(0.2):
+            assert time.monotonic() < deadline, "no event from the sim for a malformed probe"
+            me.publish_raw(key, b"probe")
+        garbage = (b"\xff\xfe", b"{}", b'{"type":"ExecuteRequest"}', b"[1,2,3]")
+        for payload in garbage:
+            me.publish_raw(key, payload)
+
+        def reports() -> list[Event]:  # events about the garbage (a late probe's is 5 bytes)
+            return [e for e in events if e.detail.get("size") != len(b"probe")]
+
         deadline = time.monotonic() + 10
-        while len(events) < 4 and time.monotonic() < deadline:
+        while len(reports()) < 4 and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert {e.kind for e in events} == {"malformed_payload"} and len(events) == 4
+        assert {e.kind for e in reports()} == {"malformed_payload"}
+        assert sorted(e.detail["size"] for e in reports()) == sorted(len(g) for g in garbage)
         rep = me.request("sim", ExecuteRequest(header=me.header(), code="still alive"), timeout=10)
         assert isinstance(rep, ExecuteResult)
 

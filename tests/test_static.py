@@ -25,6 +25,7 @@ def test_ruff_is_clean() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # as long as the subprocess may take (a cold mypy cache is slow)
 def test_mypy_strict_on_package_code() -> None:
     args = [sys.executable, "-m", "mypy"]
     for p in PACKAGES:

@@ -21,14 +21,19 @@ def test_every_wheel_installs_only_under_triplebus(tmp_path: Path) -> None:
     uv = shutil.which("uv")
     if uv is None:
         pytest.fail("uv is not on PATH: the README's commands install it (`pip install uv`)")
+    # --offline: the build backend (hatchling) is already in uv's cache, put there when
+    # `uv run` installed the workspace; a test does not reach the package index.
     r = subprocess.run(
-        [uv, "build", "--all-packages", "--wheel", "--out-dir", str(tmp_path)],
+        [uv, "build", "--offline", "--all-packages", "--wheel", "--out-dir", str(tmp_path)],
         cwd=ROOT,
         capture_output=True,
         text=True,
         timeout=600,
     )
-    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.returncode == 0, (
+        "uv build --offline failed (is hatchling missing from uv's cache? `uv sync` puts it "
+        "there):\n" + r.stderr[-3000:]
+    )
     wheels = sorted(tmp_path.glob("*.whl"))
     assert len(wheels) == 12, [w.name for w in wheels]
     for wheel in wheels:

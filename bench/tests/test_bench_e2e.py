@@ -47,12 +47,14 @@ def test_small_run_outputs_and_resume(
     figures = json.loads(capsys.readouterr().out)
     assert figures["tasks"] == 3 and figures["episodes"] == 3
     overall = figures["methods"]["triple-s"]["overall"]
-    assert overall["tasks"] == 3 and 0.0 <= overall["sr"] <= 1.0
+    # LDIP1's first three tasks are within what the rules planner handles: all succeed.
+    assert overall["tasks"] == 3 and overall["sr"] == 1.0
     assert "overall_published" in figures["methods"]["triple-s"]
 
     rows = read_rows(out / "results.jsonl")
     assert sorted(r.index for r in rows) == [0, 1, 2]
     assert all(r.err is not None and r.err_published is not None for r in rows)
+    assert all(r.executed and r.success for r in rows), [(r.index, r.outcome) for r in rows]
     assert json.loads((out / "results.json").read_text(encoding="utf-8"))["episodes"] == 3
     mcaps = list((out / "triple-s" / "run0").glob("*.mcap"))
     assert len(mcaps) == 1 and mcaps[0].stat().st_size > 1000

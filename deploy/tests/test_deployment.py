@@ -33,9 +33,6 @@ def _alive(pid: int) -> bool:
         return f.read().split(")")[-1].split()[0] != "Z"
 
 
-@pytest.mark.skipif(
-    not sys.platform.startswith("linux"), reason="parent-death signal is Linux-only"
-)
 def test_children_die_when_the_controller_is_killed(tmp_path: Path) -> None:
     ctl = subprocess.Popen(
         [sys.executable, "-c", SCRIPT, str(tmp_path)], stdout=subprocess.PIPE, text=True
@@ -101,19 +98,31 @@ def test_waiting_for_the_recorder_links_is_bounded_and_follows_its_heartbeat(
     ):
         beat = rec.publisher(topics.status("links", "recorder", "r")).put
 
-        def heartbeats(seen: list[int]) -> None:
-            for n in seen:
+        def heartbeats(seen: list[int], stop: threading.Event) -> None:
+            # Like a real recorder: beat every 0.3 s, repeating the last figure, so a status
+            # subscription that reaches this node late still gets the current one.
+            i = 0
+            while not stop.is_set():
+                n = seen[min(i, len(seen) - 1)]
                 beat(Status(header=rec.header(), role="recorder", instance="r", seen=n))
-                time.sleep(0.3)
+                i += 1
+                stop.wait(0.3)
 
-        time.sleep(0.5)  # the controller's status subscription reaches the fake recorder
-        t0 = time.monotonic()
-        threading.Thread(target=heartbeats, args=([1, 1, 2],), daemon=True).start()
-        dep._wait_recorder_links(node, want, time.monotonic() + 10)
-        waited = time.monotonic() - t0
-        assert 0.5 <= waited < 5, waited  # returned at the third beat (seen 2 = both solvers)
-        t0 = time.monotonic()
-        threading.Thread(target=heartbeats, args=([1, 1, 1, 1],), daemon=True).start()
-        dep._wait_recorder_links(node, want, time.monotonic() + 1.0)
-        assert 0.9 <= time.monotonic() - t0 < 3  # never linked: gave up at the deadline
+        def wait_with(seen: list[int], timeout: float) -> float:
+            stop = threading.Event()
+            t0 = time.monotonic()
+            beats = threading.Thread(target=heartbeats, args=(seen, stop), daemon=True)
+            beats.start()
+            try:
+                dep._wait_recorder_links(node, want, time.monotonic() + timeout)
+                return time.monotonic() - t0
+            finally:
+                stop.set()
+                beats.join(5)
+
+        # "seen 2" (both solvers) is first sent at the third beat, 0.6 s in.
+        waited = wait_with([1, 1, 2], 10)
+        assert 0.55 <= waited < 5, waited
+        waited = wait_with([1], 1.0)  # never linked: gives up at the deadline
+        assert 0.9 <= waited < 3, waited
     assert "the recorder sees" in caplog.text

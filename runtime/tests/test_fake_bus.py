@@ -126,10 +126,10 @@ def test_no_peer_and_peer_loss_with_failover() -> None:
     rep = cli.request(
         "sim", ExecuteRequest(header=cli.header(), code="x"), timeout=1, instance=None, failover=1
     )
+    # A fresh requester's round robin starts at the first instance to join, w1: it dies
+    # mid-request and the request fails over to w2.
     assert isinstance(rep, ExecuteResult)
-    assert rep.worker in ("w1", "w2")
-    if ("sim", "w1", False) in events:
-        assert rep.worker == "w2"
+    assert ("sim", "w1", False) in events and rep.worker == "w2"
     w3 = net.node("sim", "w3")
     w3.serve(lambda req: w3.close())  # type: ignore[arg-type,func-returns-value]
     with pytest.raises(PeerLost):

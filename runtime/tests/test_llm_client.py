@@ -265,7 +265,6 @@ def test_default_factory_builds_the_configured_backend() -> None:
 
 
 def test_rules_backend_is_built_lazily_by_make_backend() -> None:
-    pytest.importorskip("triplebus.runtime.llm._rules")
     import triplebus.runtime.llm as llm
 
     backend = make_backend(ModelConfig())

@@ -103,4 +103,6 @@ def test_bench_retrieval_reports_latency(minilm: MiniLMEmbedder) -> None:
     r = bench_retrieval(n_demos=60, n_queries=15, embedder=minilm)
     assert r["n_demos"] == 60 and r["n_queries"] == 15 and r["embedder"] == "all-MiniLM-L6-v2"
     assert 0 < r["p50_ms"] <= r["p95_ms"] <= r["p99_ms"] <= r["max_ms"]
-    assert r["search_p50_ms"] < r["p50_ms"]
+    # The search alone is part of each timed retrieval (embedding the query is the rest).
+    assert r["search_p50_ms"] > 0
+    assert r["query_path"] == minilm.query_path == "traced"

@@ -10,14 +10,10 @@ import pytest
 
 
 def sim_world_type() -> Any:
-    """The sim's `SimWorld` and `load_scene`, or skip when the sim has no renderer yet."""
-    try:
-        from triplebus.services.sim._scene import load_scene
-        from triplebus.services.sim._world import SimWorld
-    except ImportError as exc:  # the sim is developed in parallel
-        pytest.skip(f"the sim's renderer is not importable: {exc}")
-    if not hasattr(SimWorld, "render_rgbd"):
-        pytest.skip("SimWorld has no render_rgbd yet")
+    """The sim's `SimWorld` and `load_scene`."""
+    from triplebus.services.sim._scene import load_scene
+    from triplebus.services.sim._world import SimWorld
+
     return SimWorld, load_scene
 
 

@@ -35,7 +35,6 @@ def test_cli_registers_bench_and_perceive() -> None:
 
 
 def test_bench_runs_on_two_scenes(tmp_path: Path) -> None:
-    pytest.importorskip("triplebus.services.sim._world")
     from triplebus.services.perception._bench import run_bench
 
     fig = run_bench(scenes=2, width=320, height=240, out=tmp_path)

@@ -7,6 +7,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -165,9 +166,17 @@ def test_recording_router_routes_between_clients_and_records_everything(
         ):
             got: list[Event] = []
             b.subscribe(topics.event(NS, "cli", "a"), got.append)
+            # Declared after the one above, on the same link: once a probe gets through,
+            # the router has both subscriptions.
+            probed = threading.Event()
+            b.subscribe(topics.event(NS, "cli", "probe"), lambda _e: probed.set())
             b.announce()
             assert a.wait_for_peers("recorder", 1, 20) and a.wait_for_peers("cli", 1, 20)
-            time.sleep(0.3)  # b's subscription reaches a through the router
+            probe = a.publisher(topics.event(NS, "cli", "probe")).put
+            deadline = time.monotonic() + 20
+            while not probed.wait(0.1):
+                assert time.monotonic() < deadline, "b's subscriptions never reached the router"
+                probe(Event(header=a.header(), kind="probe", message=""))
             sent = publish_events(a, 40, instance="a")
             wait_until(lambda: len(got) == 40, 20, "b receiving a's events via the router")
             wait_until(
