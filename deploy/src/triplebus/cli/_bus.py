@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
 from pathlib import Path
 
-from triplebus.runtime import BusConfig, ConfigError, Node, NodeConfig
+from triplebus.runtime import BusConfig, ConfigError, Node, NodeConfig, stop_on_signals
 
 __all__ = ["register", "register_bench", "run_router"]
 
@@ -38,10 +37,7 @@ def run_router(
             conf.insert_json5("listen/endpoints", json.dumps(listen))
     except (zenoh.ZError, OSError) as exc:
         raise ConfigError(f"router config {config}: {exc}") from exc
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    stop = stop or stop_on_signals()
     with zenoh.open(conf) as session:
         locators = (
             [str(loc) for loc in session.info.locators()]

@@ -19,7 +19,7 @@ from triplebus.cli._deployment import (
     free_hub,
     model_overrides,
 )
-from triplebus.runtime import Node, TriplebusError, load_config
+from triplebus.runtime import Node, TriplebusError, load_config, stop_on_signals
 from triplebus.schemas import (
     Drain,
     EpisodeResult,
@@ -193,11 +193,7 @@ def _summary(results: list[EpisodeResult], console: Any) -> None:
 def _up(args: argparse.Namespace) -> int:
     cfg = load_config(DeploymentConfig, args.config)
     dep = Deployment(cfg, _backend_sets(args))
-    stop = threading.Event()
-    import signal
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with dep.controller() as node:
         dep.start()
         try:

@@ -15,6 +15,7 @@ from triplebus.runtime._config import (
 )
 from triplebus.runtime._fake import FakeBus, FakeNetwork, key_matches
 from triplebus.runtime._node import Node, NodeStats, TypedPublisher
+from triplebus.runtime._signals import SignalStop, stop_on_signals
 from triplebus.runtime.errors import (
     BusError,
     ConfigError,
@@ -46,6 +47,7 @@ __all__ = [
     "RemoteError",
     "RequestError",
     "RequestTimeout",
+    "SignalStop",
     "Subscription",
     "TlsConfig",
     "TriplebusError",
@@ -53,5 +55,6 @@ __all__ = [
     "default_instance",
     "key_matches",
     "load_config",
+    "stop_on_signals",
     "zenoh_config",
 ]

@@ -14,7 +14,6 @@ import atexit
 import contextlib
 import logging
 import os
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -34,6 +33,7 @@ from triplebus.runtime._bus import (
     request_loop,
 )
 from triplebus.runtime._config import NodeConfig, default_instance, zenoh_config
+from triplebus.runtime._signals import stop_on_signals
 from triplebus.runtime.errors import (
     BusError,
     DecodeError,
@@ -274,7 +274,7 @@ class Node:
         return self.stats.in_flight
 
     def stop(self) -> None:
-        """Ask `run_forever()` to return (safe from any thread and from signal handlers)."""
+        """Ask `run_forever()` to return (from any thread; signals are handled there)."""
         self._stop.set()
 
     def run_forever(self, poll: float = 0.5, exit_grace: float | None = 15.0) -> None:
@@ -286,10 +286,8 @@ class Node:
                 (in-flight handlers stuck, a Zenoh teardown hang), the process exits with
                 status 3 instead of hanging. None: no watchdog (library use).
         """
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: self._stop.set())
-        while not self._stop.wait(poll):
+        signals = stop_on_signals()
+        while not signals.is_set() and not self._stop.wait(poll):
             pass
         if exit_grace is not None:
             watchdog = threading.Timer(exit_grace, _hard_exit, args=(self.instance, exit_grace))

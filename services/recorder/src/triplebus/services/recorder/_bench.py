@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import msgspec
-from triplebus.runtime import BusConfig, Node, NodeConfig
+from triplebus.runtime import BusConfig, Node, NodeConfig, stop_on_signals
 from triplebus.schemas import Event, topics
 
 __all__ = ["main"]
@@ -122,8 +122,7 @@ def _worker_rec(a: argparse.Namespace) -> int:
         node=NodeConfig(role="recorder", ns=NS, bus=_bus(a.port, a.listen), heartbeat_s=0),
         path=a.out,
     )
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    stop = stop_on_signals()
     with _node("recorder", a.port, a.listen) as node:
         rec = Recorder(cfg, instance=node.instance)
         node.subscribe_raw(topics.everything(NS), rec.submit, poll_s=cfg.poll_s)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import logging
 import queue
-import signal
 import threading
 import time
 from datetime import UTC, datetime
@@ -18,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from triplebus.runtime import Node
+from triplebus.runtime import Node, stop_on_signals
 from triplebus.schemas import topics
 from triplebus.services.recorder._config import RecorderConfig
 from triplebus.services.recorder._errors import RecorderError
@@ -256,10 +255,7 @@ def run(config: RecorderConfig, *, ready: threading.Event | None = None) -> int:
     Returns:
         0 on a clean stop, 1 if writing failed.
     """
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, lambda *_: stop.set())
+    stop = stop_on_signals()
     with Node(config.node) as node:
         rec = Recorder(config, instance=node.instance)
         try:
