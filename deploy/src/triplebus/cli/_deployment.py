@@ -258,15 +258,23 @@ class Deployment:
                 p.wait(10)
 
     def stop(self, grace: float = 10.0) -> None:
-        """SIGTERM everyone, wait up to `grace`, SIGKILL the rest; no stray processes."""
-        for _, p, _ in self.procs:
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    p.send_signal(signal.SIGTERM)
+        """SIGTERM everyone, wait up to `grace`, SIGKILL the rest; no stray processes.
+
+        Recorders stop last, once the others have exited: a message published just before
+        the stop (the last episode's result) may still be on its way to a recorder, and a
+        recorder stopped at the same moment would close its subscription under it.
+        """
+        recorders = [p for n, p, _ in self.procs if n.startswith("recorder-")]
+        others = [p for _, p, _ in self.procs if p not in recorders]
         deadline = time.monotonic() + grace
-        for _, p, _ in self.procs:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(max(0.1, deadline - time.monotonic()))
+        for group in (others, recorders):
+            for p in group:
+                if p.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        p.send_signal(signal.SIGTERM)
+            for p in group:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    p.wait(max(0.1, deadline - time.monotonic()))
         for _, p, log in self.procs:
             if p.poll() is None:
                 with contextlib.suppress(ProcessLookupError):

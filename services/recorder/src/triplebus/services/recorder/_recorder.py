@@ -273,6 +273,7 @@ def run(config: RecorderConfig, *, ready: threading.Event | None = None) -> int:
             while not stop.wait(0.2):
                 if rec.error is not None:
                     break
+            _take_in_flight(node)
         finally:
             node.close()  # no more callbacks into the recorder after this
             failed = _finish(rec)
@@ -282,6 +283,17 @@ def run(config: RecorderConfig, *, ready: threading.Event | None = None) -> int:
     for f in rec.files:
         print(f"  {f}", flush=True)
     return 0
+
+
+def _take_in_flight(node: Node, quiet_s: float = 0.2, limit_s: float = 2.0) -> None:
+    """Keep receiving after a stop until nothing has arrived for `quiet_s` (at most
+    `limit_s`): what was published just before the stop is still queued or on the wire, and
+    closing the subscription would drop it."""
+    deadline = time.monotonic() + limit_s
+    seen = -1
+    while node.stats.received != seen and time.monotonic() < deadline:
+        seen = node.stats.received
+        time.sleep(quiet_s)
 
 
 def _finish(rec: Recorder) -> bool:
