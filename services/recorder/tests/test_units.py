@@ -92,6 +92,12 @@ def test_config_is_validated() -> None:
         load_recorder_config(None, ["nope=1"])
 
 
+def test_node_overrides_without_a_file_keep_the_recorder_role() -> None:
+    cfg = load_recorder_config(None, ["node.ns=lab", 'node.bus.connect=["tcp/127.0.0.1:7447"]'])
+    assert (cfg.node.role, cfg.node.ns) == ("recorder", "lab")
+    assert cfg.node.bus.connect == ["tcp/127.0.0.1:7447"]
+
+
 def _cfg(tmp: Path, **kw: object) -> RecorderConfig:
     return RecorderConfig(
         node=NodeConfig(role="recorder", ns=NS), path=str(tmp / "r.mcap"), flush_s=0.05, **kw

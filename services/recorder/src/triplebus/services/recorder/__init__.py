@@ -85,7 +85,9 @@ def load_recorder_config(path: str | None, overrides: Sequence[str] = ()) -> Rec
     """
     from triplebus.runtime import load_config
 
-    return load_config(RecorderConfig, path, list(overrides))
+    # As every service does: the role is the recorder's own unless an override says
+    # otherwise, so `--set node.ns=lab` alone (no file) builds a whole node section.
+    return load_config(RecorderConfig, path, ["node.role=recorder", *overrides])
 
 
 def main(argv: Sequence[str] | None = None) -> int:
