@@ -202,10 +202,21 @@ def _up(args: argparse.Namespace) -> int:
                 f"triplebus up: {dep.expected()} on {cfg.hub} (ns {cfg.ns}); logs in {dep.log_dir}",
                 flush=True,
             )
+            left: set[str] = set()
             while not stop.wait(1.0):
-                dead = [n for n, p, _ in dep.procs if p.poll() is not None]
-                if dead:
-                    print(f"triplebus up: process(es) exited: {dead}; stopping", file=sys.stderr)
+                exited = {n: p.returncode for n, p, _ in dep.procs if p.poll() is not None}
+                # Status 0 is a clean leave (`triplebus drain` finished the instance's work):
+                # the rest keep serving. Anything else is a crash and stops the deployment.
+                for name in sorted(set(exited) - left):
+                    if exited[name] == 0:
+                        print(f"triplebus up: {name} left cleanly (drained)", flush=True)
+                        left.add(name)
+                crashed = {n: c for n, c in exited.items() if c != 0}
+                if crashed:
+                    print(
+                        f"triplebus up: process(es) exited with an error: {crashed}; stopping",
+                        file=sys.stderr,
+                    )
                     return 1
         finally:
             dep.stop()
