@@ -19,6 +19,7 @@ pings and counts bursts.
 # mypy: disable-error-code="no-untyped-call"
 from __future__ import annotations
 
+import contextlib
 import json
 import socket
 import statistics
@@ -68,28 +69,47 @@ def _event(node: Node, size: int) -> Event:
     return Event(header=node.header(), kind="bench", message="x" * pad)
 
 
-def _raw_subscribe(node: Node, key: str, fn: Callable[[Any], None], kind: str) -> Any:
-    """A raw subscription on the node's own session, FIFO-drained by a thread or callback."""
-    import zenoh
+class _RawSub:
+    """A raw subscription on the node's own session, FIFO-drained by a thread or callback.
 
-    session = node.session
-    if kind == "raw_callback":
-        return session.declare_subscriber(key, fn)
-    sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(65536))
+    `close()` undeclares it and joins the thread: a daemon thread still inside Zenoh while
+    the interpreter shuts down is unwound through Rust frames, and the process aborts
+    ("FATAL: exception not rethrown") after the benchmark has printed its figures.
+    """
 
-    def pump(recv: Any = sub.handler.recv, try_recv: Any = sub.handler.try_recv) -> None:
-        # The runtime's own drain: take what is queued, block only on an empty FIFO.
-        while True:
-            try:
-                sample = try_recv()
-                if sample is None:
-                    sample = recv()
-            except zenoh.ZError:
-                return
-            fn(sample)
+    def __init__(self, node: Node, key: str, fn: Callable[[Any], None], kind: str) -> None:
+        import zenoh
 
-    threading.Thread(target=pump, name=f"raw:{key}", daemon=True).start()
-    return sub
+        session = node.session
+        self._thread: threading.Thread | None = None
+        if kind == "raw_callback":
+            self._sub = session.declare_subscriber(key, fn)
+            return
+        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(65536))
+
+        def pump(
+            recv: Any = self._sub.handler.recv, try_recv: Any = self._sub.handler.try_recv
+        ) -> None:
+            # The runtime's own drain: take what is queued, block only on an empty FIFO.
+            while True:
+                try:
+                    sample = try_recv()
+                    if sample is None:
+                        sample = recv()
+                except zenoh.ZError:
+                    return
+                fn(sample)
+
+        self._thread = threading.Thread(target=pump, name=f"raw:{key}", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        import zenoh
+
+        with contextlib.suppress(zenoh.ZError):
+            self._sub.undeclare()
+        if self._thread is not None:
+            self._thread.join(5)
 
 
 def _raw_publisher(node: Node, key: str) -> Any:
@@ -120,7 +140,7 @@ def _child(port: int) -> None:
     bus = BusConfig(listen=[], connect=[f"tcp/127.0.0.1:{port}"])
     with _node(_CHILD_ROLE, bus) as node:
         counters = {k: _Counter() for k in _KINDS}
-        keep: list[Any] = []
+        keep: list[_RawSub] = []
         for kind in ("raw_fifo", "raw_callback"):
             pong = _raw_publisher(node, _raw_key(kind, "pong")).put
             c = counters[kind]
@@ -132,8 +152,8 @@ def _child(port: int) -> None:
             def raw_echo(sample: Any, pong: Any = pong) -> None:
                 pong(sample.payload)
 
-            keep.append(_raw_subscribe(node, _raw_key(kind, "ping"), raw_echo, kind))
-            keep.append(_raw_subscribe(node, _raw_key(kind, "data"), on_data, kind))
+            keep.append(_RawSub(node, _raw_key(kind, "ping"), raw_echo, kind))
+            keep.append(_RawSub(node, _raw_key(kind, "data"), on_data, kind))
         typed_pong = node.publisher(_typed_topic("pong")).put
         done = node.publisher(_typed_topic("done")).put
         typed = counters["typed"]
@@ -158,7 +178,7 @@ def _child(port: int) -> None:
         node.announce()
         sys.stdin.read()
         for sub in keep:
-            sub.undeclare()
+            sub.close()
 
 
 # --- parent side -------------------------------------------------------------------------
@@ -174,7 +194,7 @@ class _Parent:
         self.node = node
         self.got = threading.Event()
         self.reports: list[Event] = []
-        self.keep: list[Any] = []
+        self.keep: list[_RawSub] = []
         self.ping: dict[str, Callable[[], None]] = {}
         self.burst: dict[str, Callable[[float], int]] = {}
 
@@ -185,9 +205,7 @@ class _Parent:
         # Declared before the pongs: once `handshake` has a pong back, the child knows this.
         node.subscribe(_typed_topic("done"), on_done)
         for kind in ("raw_fifo", "raw_callback"):
-            self.keep.append(
-                _raw_subscribe(node, _raw_key(kind, "pong"), lambda _s: self.got.set(), kind)
-            )
+            self.keep.append(_RawSub(node, _raw_key(kind, "pong"), lambda _s: self.got.set(), kind))
         node.subscribe(_typed_topic("pong"), lambda _m: self.got.set())
         self._stop = node.publisher(_typed_topic("stop")).put
 
@@ -292,6 +310,7 @@ def _measure(seconds: float, pings: int, rounds: int, progress: Callable[[str], 
             [sys.executable, "-m", "triplebus.cli._bench_bus", "child", str(port)],
             stdin=subprocess.PIPE,
         )
+        parent: _Parent | None = None
         try:
             if not node.wait_for_peers(_CHILD_ROLE, 1, 30):
                 raise RuntimeError("bench child did not come up within 30 s")
@@ -313,6 +332,9 @@ def _measure(seconds: float, pings: int, rounds: int, progress: Callable[[str], 
                     figures[kind][f"tput_{size}_bursts"] = rates[kind]
             return figures
         finally:
+            if parent is not None:
+                for sub in parent.keep:
+                    sub.close()
             assert child.stdin is not None
             child.stdin.close()
             try:
