@@ -31,3 +31,10 @@ def test_unknown_subcommand_fails_cleanly(capsys: pytest.CaptureFixture[str]) ->
         main(["teleport"])
     assert exit_.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_a_typed_error_is_one_line_and_status_2(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["up", "/nonexistent/up.toml"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("triplebus up: ConfigError: ") and "/nonexistent/up.toml" in err
+    assert "Traceback" not in err and err.count("\n") == 1

@@ -66,7 +66,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     func = getattr(args, "func", None)
     if func is None:
         parser.error(f"{args.command}: no action")
-    code = func(args)
+    from triplebus.runtime import TriplebusError
+
+    try:
+        code = func(args)
+    except TriplebusError as exc:
+        # Typed errors (no peer, bad config, a bus that cannot open) are the user's to act
+        # on: one line naming what went wrong, not a traceback.
+        print(f"triplebus {args.command}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
     return int(code or 0)
 
 

@@ -8,12 +8,24 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 from triplebus.runtime import BusConfig, ConfigError, Node, NodeConfig, stop_on_signals
 
 __all__ = ["register", "register_bench", "run_router"]
 
 _DEFAULT_ROUTER_CONF = Path(__file__).resolve().parents[3] / "configs" / "router.json5"
+
+
+def _configured_endpoints(conf: Any) -> list[str]:
+    try:
+        value = json.loads(conf.get_json("listen/endpoints"))
+    except Exception:  # a missing key raises zenoh's own error type, bad JSON ValueError
+        return []
+    # Either a list, or per-mode lists: {"router": [...], "peer": [...]}.
+    if isinstance(value, dict):
+        value = value.get("router", [])
+    return [str(v) for v in value] if isinstance(value, list) else []
 
 
 def run_router(
@@ -39,11 +51,13 @@ def run_router(
         raise ConfigError(f"router config {config}: {exc}") from exc
     stop = stop or stop_on_signals()
     with zenoh.open(conf) as session:
+        # Where this zenoh-python reports its locators, show them (they resolve port 0);
+        # otherwise, or when it reports none, the configured endpoints.
         locators = (
             [str(loc) for loc in session.info.locators()]
             if hasattr(session.info, "locators")
-            else listen
-        )
+            else []
+        ) or _configured_endpoints(conf)
         print(f"triplebus router {session.zid()} listening on {', '.join(locators)}", flush=True)
         if ready is not None:
             ready.set()
