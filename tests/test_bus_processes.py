@@ -167,3 +167,22 @@ def test_peers_command_lists_live_nodes(procs: list[Proc]) -> None:
     links = json.loads(out.stdout)
     assert links["nodes"] == {"recorder": ["r1"], "sim": ["w1"]}
     assert links["sees"] == {"r1": links["others"], "w1": links["others"]}, links
+
+
+def test_a_request_nobody_could_take_is_reported_as_unsent() -> None:
+    """Its header's seq was used but nothing was published: the node says so, so that a
+    recorder does not count the number as a lost message."""
+    from triplebus.runtime import NoPeer
+
+    port = free_port()
+    with Node(NodeConfig(role="cli", instance="c", ns="t", bus=hub(port), heartbeat_s=0)) as me:
+        got: list[Event] = []
+        seen = threading.Event()
+        me.subscribe(topics.event("t", "cli", "c"), lambda e: (got.append(e), seen.set()))
+        req = ExecuteRequest(header=me.header(), code="x = 1")
+        with pytest.raises(NoPeer):
+            me.request("sim", req, timeout=1, peer_wait=0.2)
+        assert seen.wait(10)
+        (ev,) = got
+        assert ev.kind == "unsent" and ev.header.seq > req.header.seq
+        assert ev.detail == {"seq": req.header.seq, "msg_id": req.header.msg_id, "role": "sim"}

@@ -196,3 +196,24 @@ def test_unknown_keys_are_recorded_with_a_permissive_schema(tmp_path: Path) -> N
     assert json.loads(schema.data)["title"] == "triplebus.Unknown"
     assert msg.data == b"[1, 2]"
     assert meta["triplebus.recorder"]["unknown_messages"] == "1"
+
+
+def test_a_reported_unsent_request_is_not_a_gap(tmp_path: Path) -> None:
+    key = topics.event(NS, "cli", "s").key
+    unsent = msgspec.json.encode(
+        Event(
+            header=Header(msg_id="s/4", sender="s", sent_ns=time.time_ns(), seq=4),
+            kind="unsent",
+            message="ExecuteRequest s/3 was not sent: no live sim",
+            detail={"seq": 3, "msg_id": "s/3", "role": "sim"},
+        )
+    )
+    with Recorder(_cfg(tmp_path)) as rec:
+        for payload in (_event(1), _event(2), unsent, _event(5), _event(7)):
+            rec.submit(key, payload, time.time_ns())
+    (f,) = rec.files
+    reader = LogReader(f)
+    assert [m.seq for m in reader.messages() if m.topic == key] == [1, 2, 4, 5, 7]
+    meta = reader.meta(GAPS_METADATA) or {}
+    assert meta["missing_total"] == "1"  # seq 6: really lost; seq 3 was never sent
+    assert "unsent=1" in meta["sender.s"] and "missing=1" in meta["sender.s"]

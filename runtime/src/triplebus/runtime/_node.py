@@ -607,20 +607,40 @@ class Node:
         """
         self._reply_sub(role)
         rid = msg.header.msg_id
-        return request_loop(
-            role,
-            msg,
-            timeout=timeout,
-            instance=instance,
-            failover=failover,
-            pick=lambda tried: self._pick(role, tried, peer_wait),
-            send=lambda inst: self.publish(topics.rpc_request(self.ns, role, inst), msg),
-            pending=self._pending,
-            peers=self._peers,
-            on_failover=lambda inst, why: self._report(
-                "failover", f"{role}/{inst} {why} on {rid}; trying another", "info"
-            ),
-        )
+        sent = False
+
+        def send(inst: str) -> None:
+            nonlocal sent
+            self.publish(topics.rpc_request(self.ns, role, inst), msg)
+            sent = True
+
+        try:
+            return request_loop(
+                role,
+                msg,
+                timeout=timeout,
+                instance=instance,
+                failover=failover,
+                pick=lambda tried: self._pick(role, tried, peer_wait),
+                send=send,
+                pending=self._pending,
+                peers=self._peers,
+                on_failover=lambda inst, why: self._report(
+                    "failover", f"{role}/{inst} {why} on {rid}; trying another", "info"
+                ),
+            )
+        except NoPeer:
+            if not sent:
+                # Its header's seq was used but nothing went out: say so, or the recorder
+                # would count the number as a lost message.
+                self._report(
+                    "unsent",
+                    f"{type(msg).__name__} {rid} was not sent: no live {role}",
+                    seq=msg.header.seq,
+                    msg_id=rid,
+                    role=role,
+                )
+            raise
 
     def _pick(self, role: str, tried: set[str], peer_wait: float) -> str:
         inst = self._peers.pick(role, tried, timeout=peer_wait)

@@ -25,6 +25,7 @@ class SenderGaps(msgspec.Struct, kw_only=True):
     missing: int = 0
     duplicates: int = 0
     reordered: int = 0
+    unsent: int = 0
     ranges: list[list[int]] = []
     ranges_truncated: bool = False
 
@@ -32,8 +33,9 @@ class SenderGaps(msgspec.Struct, kw_only=True):
 class GapTracker:
     """Counts gaps in each sender's `seq` (not thread-safe: the writer thread owns it).
 
-    A sender's seq counts every header it made, so a header built but never published looks
-    like a gap too; triplebus nodes publish every header they build.
+    A sender's seq counts every header it made, so a header built but never published would
+    look like a gap too. Nodes publish every header they build, except a request nobody was
+    there to take: they say so in an `unsent` event, and `observe_unsent` accounts for it.
     """
 
     def __init__(self, previous_last: dict[str, int] | None = None) -> None:
@@ -69,6 +71,17 @@ class GapTracker:
         else:
             s.duplicates += 1
             s.received -= 1
+
+    def observe_unsent(self, sender: str, seq: int) -> None:
+        """`sender` reports that it never published `seq`: not a gap, counted as `unsent`."""
+        s = self._senders.get(sender)
+        if s is not None and s.first <= seq <= s.last and self._fill(s, seq):
+            s.unsent += 1  # the usual order: the report came after the number it explains
+            return
+        self.observe(sender, seq)
+        s = self._senders[sender]
+        s.received -= 1
+        s.unsent += 1
 
     @staticmethod
     def _add_gap(s: SenderGaps, lo: int, hi: int) -> None:
@@ -122,6 +135,6 @@ class GapTracker:
         for name, s in sorted(self._senders.items()):
             out[f"sender.{name}"] = (
                 f"first={s.first} last={s.last} received={s.received} missing={s.missing}"
-                f" duplicates={s.duplicates} reordered={s.reordered}"
+                f" duplicates={s.duplicates} reordered={s.reordered} unsent={s.unsent}"
             )
         return out

@@ -14,7 +14,7 @@ from typing import IO, Any
 
 import msgspec
 from mcap.writer import CompressionType, Writer
-from triplebus.schemas import CameraFrame, json_schema, schema_name, topics
+from triplebus.schemas import CameraFrame, Event, json_schema, schema_name, topics
 from triplebus.services.recorder._errors import RecorderError, TopicTypeChanged
 from triplebus.services.recorder._foxglove import (
     RAW_IMAGE_SCHEMA,
@@ -40,6 +40,7 @@ LIBRARY = "triplebus-recorder/0.1"
 _UINT32 = 0xFFFFFFFF
 _FRAME_TAG = b'"type":"CameraFrame"'
 _frame_decoder = msgspec.json.Decoder(CameraFrame)
+_event_decoder = msgspec.json.Decoder(Event)
 
 
 class _Hdr(msgspec.Struct, kw_only=True):
@@ -219,6 +220,8 @@ class McapLog:
         else:
             sender, publish_ns, seq = h
             self.gaps.observe(sender, seq)
+            if "/event/" in key and b'"unsent"' in payload:
+                self._unsent(sender, payload)
         self._writer.add_message(
             channel_id=cid,
             log_time=log_ns,
@@ -230,6 +233,17 @@ class McapLog:
         # msgspec writes the tag first, so a prefix test finds frames without decoding others.
         if _FRAME_TAG in payload[:32]:
             self._image(key, payload, log_ns, publish_ns, seq)
+
+    def _unsent(self, sender: str, payload: bytes) -> None:
+        """A node's report of a sequence number it used but never published (a request with
+        no instance to send it to): the gap it leaves is accounted for, not counted lost."""
+        try:
+            ev = _event_decoder.decode(payload)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            return
+        seq = ev.detail.get("seq")
+        if ev.kind == "unsent" and isinstance(seq, int):
+            self.gaps.observe_unsent(sender, seq)
 
     def _image(self, key: str, payload: bytes, log_ns: int, publish_ns: int, seq: int) -> None:
         """Also write a `CameraFrame` as `foxglove.RawImage` on the recorder's image channel."""
