@@ -32,6 +32,7 @@ from typing import Any
 
 import msgspec
 from triplebus.runtime import BusConfig, Node, NodeConfig
+from triplebus.runtime._node import _each_sample
 from triplebus.schemas import Event, topics
 
 __all__ = ["run_bench"]
@@ -87,20 +88,11 @@ class _RawSub:
             return
         self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(65536))
 
-        def pump(
-            recv: Any = self._sub.handler.recv, try_recv: Any = self._sub.handler.try_recv
-        ) -> None:
-            # The runtime's own drain: take what is queued, block only on an empty FIFO.
-            while True:
-                try:
-                    sample = try_recv()
-                    if sample is None:
-                        sample = recv()
-                except zenoh.ZError:
-                    return
-                fn(sample)
-
-        self._thread = threading.Thread(target=pump, name=f"raw:{key}", daemon=True)
+        # The runtime's own drain loop, so raw and typed receive the same way.
+        chan = self._sub.handler
+        self._thread = threading.Thread(
+            target=_each_sample(fn), args=(chan.recv, chan.try_recv), name=f"raw:{key}", daemon=True
+        )
         self._thread.start()
 
     def close(self) -> None:

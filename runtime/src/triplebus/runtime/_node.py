@@ -105,7 +105,7 @@ class _Sub:
 
 
 def _each_sample(on_sample: Callable[[Any], None]) -> _Loop:
-    """A subscription loop that hands every sample to `on_sample` (low-rate subscriptions)."""
+    """A subscription loop that hands every sample to `on_sample`."""
     import zenoh
 
     def loop(recv: Callable[[], Any], try_recv: Callable[[], Any]) -> None:
@@ -421,16 +421,6 @@ class Node:
             except Exception as exc:  # a bad callback must not kill the subscription thread
                 self._callback_failed(key, exc)
 
-        def blocking(recv: Callable[[], Any], try_recv: Callable[[], Any]) -> None:
-            while True:
-                try:
-                    sample = try_recv()
-                    if sample is None:
-                        sample = recv()
-                except zenoh.ZError:
-                    return  # channel closed: the subscriber was undeclared
-                handle(sample)
-
         def polling(_recv: Callable[[], Any], try_recv: Callable[[], Any]) -> None:
             while True:
                 try:
@@ -442,7 +432,7 @@ class Node:
                 else:
                     handle(sample)
 
-        return self._add_sub(key, blocking if poll_s <= 0 else polling)
+        return self._add_sub(key, _each_sample(handle) if poll_s <= 0 else polling)
 
     def _declare(self, key: str, loop: _Loop) -> _Sub:
         import zenoh
