@@ -21,8 +21,8 @@ def test_embeddings_are_unit_length_and_fast_path_matches_encode(minilm: MiniLME
     batch = minilm.encode(texts)
     assert batch.shape == (3, 384) and batch.dtype == np.float32
     np.testing.assert_allclose(np.linalg.norm(batch, axis=1), 1.0, atol=1e-5)
-    # One text takes the traced single-query path, a batch sentence-transformers' `encode`.
-    assert minilm.query_path == "traced"
+    # One text takes the ONNX Runtime single-query path, a batch sentence-transformers' `encode`.
+    assert minilm.query_path == "onnx"
     for i, t in enumerate(texts):
         np.testing.assert_allclose(minilm.encode([t])[0], batch[i], atol=1e-5)
     long = "place the block 0.2 m left of the mug and then " * 40  # truncated to 256 tokens
@@ -105,4 +105,23 @@ def test_bench_retrieval_reports_latency(minilm: MiniLMEmbedder) -> None:
     assert 0 < r["p50_ms"] <= r["p95_ms"] <= r["p99_ms"] <= r["max_ms"]
     # The search alone is part of each timed retrieval (embedding the query is the rest).
     assert r["search_p50_ms"] > 0
-    assert r["query_path"] == minilm.query_path == "traced"
+    assert r["query_path"] == minilm.query_path == "onnx"
+
+
+def test_without_onnxruntime_single_queries_run_eager_and_agree(
+    minilm: MiniLMEmbedder, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    # A broken or missing ONNX Runtime must cost speed, not correctness: the loader logs why
+    # and the embedder encodes single queries with the eager encoder.
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # import now raises ImportError
+    with caplog.at_level("WARNING", logger="triplebus.library"):
+        assert minilm._onnx_direct_path() is None
+    assert "ONNX Runtime" in caplog.text
+    monkeypatch.setattr(minilm, "_onnx", None)
+    assert minilm.query_path == "eager"
+    texts = ["stack red_block on blue_block", "open the gripper"]
+    batch = minilm.encode(texts)
+    for i, t in enumerate(texts):
+        np.testing.assert_allclose(minilm.encode([t])[0], batch[i], atol=1e-5)

@@ -32,8 +32,10 @@ class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         embedder: ``minilm`` (all-MiniLM-L6-v2, the real one) or ``hash`` (a deterministic
             bag-of-words stand-in with no model, for offline smoke tests only).
         query_cache: query embeddings kept in memory (0: none).
-        threads: torch threads for the embedder (0: torch's default; 1 is robust on a shared
-            host, see `MiniLMEmbedder`).
+        threads: torch threads for the embedder's batches (0: torch's default; 1 is robust
+            on a shared host, see `MiniLMEmbedder`).
+        query_threads: ONNX Runtime threads for single queries (0: one per core; see
+            `MiniLMEmbedder`).
         concurrency: handler threads (retrieval holds one lock, so 1 is usually right).
     """
 
@@ -48,6 +50,7 @@ class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     embedder: Literal["minilm", "hash"] = "minilm"
     query_cache: int = 1024
     threads: int = 1
+    query_threads: int = 2
     concurrency: int = 1
 
     def __post_init__(self) -> None:
@@ -57,8 +60,10 @@ class LibraryConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
             )
         if not 1 <= self.k <= 100:
             raise ValueError(f"k must be in 1..100, got {self.k}")
-        if self.query_cache < 0 or self.threads < 0 or self.concurrency < 1:
-            raise ValueError("query_cache and threads must be >= 0, concurrency >= 1")
+        if min(self.query_cache, self.threads, self.query_threads) < 0 or self.concurrency < 1:
+            raise ValueError(
+                "query_cache, threads and query_threads must be >= 0, concurrency >= 1"
+            )
 
     @property
     def db_path(self) -> Path:

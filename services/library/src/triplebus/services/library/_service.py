@@ -23,7 +23,7 @@ def make_embedder(cfg: LibraryConfig) -> Embedder:
     """The embedder the config names (the MiniLM one is shared per process)."""
     if cfg.embedder == "hash":
         return HashEmbedder()
-    return default_embedder(cfg.threads)
+    return default_embedder(cfg.threads, cfg.query_threads)
 
 
 def open_library(cfg: LibraryConfig, embedder: Embedder | None = None) -> Library:
