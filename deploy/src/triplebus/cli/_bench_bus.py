@@ -142,7 +142,7 @@ def _child(port: int) -> None:
                 c.hit()
 
             def raw_echo(sample: Any, pong: Any = pong) -> None:
-                pong(sample.payload)
+                pong(sample.payload.to_bytes())  # a responder reads the request, as typed does
 
             keep.append(_RawSub(node, _raw_key(kind, "ping"), raw_echo, kind))
             keep.append(_RawSub(node, _raw_key(kind, "data"), on_data, kind))
