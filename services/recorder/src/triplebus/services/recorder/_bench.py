@@ -30,6 +30,9 @@ from triplebus.schemas import Event, topics
 __all__ = ["main"]
 
 NS = "bench"
+_WARMUP_PINGS = 200
+_AB_BLOCK = 100  # pings per block when recorded and unrecorded pings alternate
+_UNRECORDED = "benchunrecorded"  # a key prefix outside triplebus/<ns>/**: nobody records it
 _TARGETS = {"throughput_msg_s": 50_000, "latency_overhead_pct": 10.0, "recovered_pct": 100.0}
 
 
@@ -149,13 +152,28 @@ def _worker_null(a: argparse.Namespace) -> int:
     return 0
 
 
+def _ping_keys(recorded: bool) -> tuple[str, str]:
+    """(ping, pong) keys inside the recorded namespace, or outside it.
+
+    A recorder (or the do-nothing subscriber) takes `triplebus/<ns>/**`; the same echo
+    answers both pairs, so pings alternating between them differ in one thing only: whether
+    the recorder receives the ping and the pong.
+    """
+    if recorded:
+        return topics.event(NS, "cli", "ping").key, topics.event(NS, "cli", "pong").key
+    return f"{_UNRECORDED}/ping", f"{_UNRECORDED}/pong"
+
+
 def _worker_echo(a: argparse.Namespace) -> int:
-    """Republish every ping as a pong."""
+    """Republish every ping as a pong, on recorded and unrecorded keys alike."""
     with _node("cli", a.port, a.mode == "peer", "benchecho", a.mode) as node:
-        pong = topics.event(NS, "cli", "pong").key
-        node.subscribe_raw(
-            topics.event(NS, "cli", "ping").key, lambda _k, p, _t: node.publish_raw(pong, p)
-        )
+        for recorded in (True, False):
+            ping, pong = _ping_keys(recorded)
+
+            def echo(_k: str, p: bytes, _t: int, pong: str = pong) -> None:
+                node.publish_raw(pong, p)
+
+            node.subscribe_raw(ping, echo)
         node.announce()
         sys.stdin.readline()
     return 0
@@ -249,22 +267,35 @@ def bench_throughput(seconds: float, size: int, tmp: Path) -> dict[str, Any]:
     }
 
 
-def _pings(node: Node, n: int) -> list[float]:
-    ping = topics.event(NS, "cli", "ping").key
+def _pings(node: Node, n: int, interleaved: bool) -> dict[str, list[float]]:
+    """Round trips (µs) of 256 B pings: `recorded` ones, and with `interleaved` also
+    `unrecorded` ones (see `_ping_keys`) in alternating blocks of `_AB_BLOCK`, so that
+    drifts of the host's speed land on both alike."""
     got = threading.Event()
-    node.subscribe_raw(topics.event(NS, "cli", "pong").key, lambda *_: got.set())
+    routes = {"recorded": _ping_keys(True)}
+    if interleaved:
+        routes["unrecorded"] = _ping_keys(False)
+    for _ping, pong in routes.values():
+        node.subscribe_raw(pong, lambda *_: got.set())
     payload = _payload(node, 256, _filler(node, 256))
-    rtts: list[float] = []
-    # warm up the route first (the first samples carry connection setup)
-    for i in range(n + 200):
-        got.clear()
-        t0 = time.perf_counter_ns()
-        node.publish_raw(ping, payload)
-        if not got.wait(2.0):
-            continue
-        if i >= 200:
-            rtts.append((time.perf_counter_ns() - t0) / 1e3)
-    return rtts
+    out: dict[str, list[float]] = {name: [] for name in routes}
+
+    def run(name: str, count: int, keep: bool) -> None:
+        ping = routes[name][0]
+        for _ in range(count):
+            got.clear()
+            t0 = time.perf_counter_ns()
+            node.publish_raw(ping, payload)
+            if got.wait(2.0) and keep:
+                out[name].append((time.perf_counter_ns() - t0) / 1e3)
+
+    for name in routes:  # warm up each route first (the first samples carry connection setup)
+        run(name, _WARMUP_PINGS, keep=False)
+    block = _AB_BLOCK if interleaved else n
+    for start in range(0, n, block):
+        for name in routes:
+            run(name, min(block, n - start), keep=True)
+    return out
 
 
 # Latency setups: (name, topology, what else is on the bus). In the peer topology every
@@ -276,6 +307,14 @@ _SETUPS = (
     ("peers + recorder", "peer", "recorder"),
     ("router", "router", "router"),
     ("router + recorder as a client", "router", "router+recorder"),
+    ("recording router", "router", "recording-router"),
+)
+
+
+# Setups measured again with recorded and unrecorded pings interleaved (see `_pings`).
+_INTERLEAVED = (
+    ("peers + do-nothing subscriber", "peer", "null"),
+    ("peers + recorder", "peer", "recorder"),
     ("recording router", "router", "recording-router"),
 )
 
@@ -297,7 +336,9 @@ def _recorder_proc(toml: Path) -> subprocess.Popen[Any]:
     )
 
 
-def _one_setup(extra: str, topology: str, n: int, tmp: Path) -> list[float]:
+def _one_setup(
+    extra: str, topology: str, n: int, tmp: Path, interleaved: bool = False
+) -> dict[str, list[float]]:
     port = _free_port()
     client = topology == "router"
     with _procs() as ps:
@@ -332,7 +373,7 @@ def _one_setup(extra: str, topology: str, n: int, tmp: Path) -> list[float]:
                 if extra not in ("", "router") and not node.wait_for_peers("recorder", 1, 30):
                     raise RuntimeError(f"the {extra} did not come up")
                 time.sleep(0.3)  # let every subscription reach every publisher
-                return _pings(node, n)
+                return _pings(node, n, interleaved)
         finally:
             for p in ps:
                 if p.stdin is not None:
@@ -357,13 +398,24 @@ def bench_latency(n: int, tmp: Path, rounds: int = 3) -> dict[str, Any]:
     p99s: dict[str, list[float]] = {name: [] for name, _, _ in _SETUPS}
     for _ in range(rounds):
         for name, topology, extra in _SETUPS:
-            rtts = _one_setup(extra, topology, n, tmp)
+            rtts = _one_setup(extra, topology, n, tmp)["recorded"]
             if len(rtts) < n // 2:
                 raise RuntimeError(f"{name}: only {len(rtts)} of {n} pings came back")
             p50s[name].append(statistics.median(rtts))
             p99s[name].append(statistics.quantiles(rtts, n=100)[98])
     p50 = {k: statistics.median(v) for k, v in p50s.items()}
     p99 = {k: statistics.median(v) for k, v in p99s.items()}
+    # The same comparison with nothing else changing: all processes stay up and blocks of
+    # pings alternate between keys the recorder takes and keys it does not. What the
+    # recorder costs by merely running on the host (its own wake-ups) is not in this figure;
+    # the setup comparison above has it, and the host's drift with it.
+    ab: dict[str, list[float]] = {name: [] for name, _, _ in _INTERLEAVED}
+    for _ in range(rounds):
+        for name, topology, extra in _INTERLEAVED:
+            r = _one_setup(extra, topology, 2 * n, tmp, interleaved=True)
+            on, off = statistics.median(r["recorded"]), statistics.median(r["unrecorded"])
+            ab[name].append(100.0 * (on - off) / off)
+    ab_p50 = {k: statistics.median(v) for k, v in ab.items()}
 
     def over(name: str, base: str) -> float:
         return 100.0 * (p50[name] - p50[base]) / p50[base]
@@ -379,6 +431,9 @@ def bench_latency(n: int, tmp: Path, rounds: int = 3) -> dict[str, Any]:
         "overhead_p50_pct_null_subscriber": over("peers + do-nothing subscriber", "peers"),
         "overhead_p50_pct_recorder_client": over("router + recorder as a client", "router"),
         "overhead_p50_pct_recording_router": over("recording router", "router"),
+        "interleaved_block": _AB_BLOCK,
+        "interleaved_overhead_p50_pct": ab_p50,
+        "interleaved_overhead_p50_pct_rounds": ab,
     }
 
 
@@ -475,6 +530,11 @@ def main(*, seconds: float = 10.0, as_json: bool = False, size: int = 256) -> in
         <= _TARGETS["latency_overhead_pct"],
         "kill9": k["recovered_of_older_than_1s_pct"] >= _TARGETS["recovered_pct"],
     }
+    for name, _, extra in _INTERLEAVED:  # the target is about recording, not a bare subscriber
+        added = lat["interleaved_overhead_p50_pct"][name]
+        res["pass"][f"latency_interleaved: {name}"] = (
+            None if extra == "null" else added <= _TARGETS["latency_overhead_pct"]
+        )
     if as_json:
         print(json.dumps(res))
         return 0
@@ -517,6 +577,14 @@ def main(*, seconds: float = 10.0, as_json: bool = False, size: int = 256) -> in
         f"<= {_TARGETS['latency_overhead_pct']:g} %",
         "✓" if p["latency"] else "✗",
     )
+    for name, _, _ in _INTERLEAVED:
+        ok = p[f"latency_interleaved: {name}"]
+        tb.add_row(
+            f"added per message, interleaved: {name}",
+            f"{lat['interleaved_overhead_p50_pct'][name]:+.1f} %",
+            "" if ok is None else f"<= {_TARGETS['latency_overhead_pct']:g} %",
+            "" if ok is None else ("✓" if ok else "✗"),
+        )
     tb.add_row(
         "added by the recorder as a router client",
         f"{lat['overhead_p50_pct_recorder_client']:+.1f} %",
