@@ -313,6 +313,7 @@ _SETUPS = (
 
 # Setups measured again with recorded and unrecorded pings interleaved (see `_pings`).
 _INTERLEAVED = (
+    ("peers, nobody records (control)", "peer", ""),  # the instrument's zero
     ("peers + do-nothing subscriber", "peer", "null"),
     ("peers + recorder", "peer", "recorder"),
     ("recording router", "router", "recording-router"),
@@ -533,7 +534,7 @@ def main(*, seconds: float = 10.0, as_json: bool = False, size: int = 256) -> in
     for name, _, extra in _INTERLEAVED:  # the target is about recording, not a bare subscriber
         added = lat["interleaved_overhead_p50_pct"][name]
         res["pass"][f"latency_interleaved: {name}"] = (
-            None if extra == "null" else added <= _TARGETS["latency_overhead_pct"]
+            None if extra in ("", "null") else added <= _TARGETS["latency_overhead_pct"]
         )
     if as_json:
         print(json.dumps(res))
