@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from triplebus.schemas import ApiDef, Demonstration
 from triplebus.services.library import Library, MiniLMEmbedder, bench_retrieval, load_seed
+from triplebus.services.library._embed import _ONE_BY_ONE_MAX
 
 FAMILY = load_seed().families
 
@@ -16,18 +17,30 @@ def _top_families(lib: Library, query: str, k: int = 3) -> list[str]:
     return [FAMILY[h.demo.id] for h in lib.retrieve([query], k=k)]
 
 
+def _reference(minilm: MiniLMEmbedder, texts: list[str]) -> np.ndarray:
+    """sentence-transformers' own pipeline (tokenise, pad, BERT, Pooling, Normalize)."""
+    out = minilm._model.encode(texts, convert_to_numpy=True, normalize_embeddings=True)
+    return np.asarray(out, dtype=np.float32)
+
+
 def test_embeddings_are_unit_length_and_fast_path_matches_encode(minilm: MiniLMEmbedder) -> None:
     texts = ["stack red_block on blue_block", "open the gripper", "pick up the lightest block"]
-    batch = minilm.encode(texts)
-    assert batch.shape == (3, 384) and batch.dtype == np.float32
-    np.testing.assert_allclose(np.linalg.norm(batch, axis=1), 1.0, atol=1e-5)
-    # One text takes the ONNX Runtime single-query path, a batch sentence-transformers' `encode`.
-    assert minilm.query_path == "onnx"
-    for i, t in enumerate(texts):
-        np.testing.assert_allclose(minilm.encode([t])[0], batch[i], atol=1e-5)
     long = "place the block 0.2 m left of the mug and then " * 40  # truncated to 256 tokens
-    one, batched = minilm.encode([long])[0], minilm.encode([long, "open"])[0]
-    np.testing.assert_allclose(one, batched, atol=1e-5)
+    texts.append(long)
+    batch = minilm.encode(texts)
+    assert batch.shape == (4, 384) and batch.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(batch, axis=1), 1.0, atol=1e-5)
+    # Single texts and small batches take the ONNX Runtime path; it must agree with
+    # sentence-transformers' padded batch pipeline.
+    assert minilm.query_path == "onnx"
+    want = _reference(minilm, texts)
+    np.testing.assert_allclose(batch, want, atol=1e-5)
+    for i, t in enumerate(texts):
+        np.testing.assert_allclose(minilm.encode([t])[0], want[i], atol=1e-5)
+    # Beyond the one-by-one limit a batch goes through sentence-transformers itself.
+    many = [f"pick up block number {i}" for i in range(_ONE_BY_ONE_MAX + 1)]
+    np.testing.assert_allclose(minilm.encode(many), _reference(minilm, many), atol=1e-6)
+    np.testing.assert_allclose(minilm.encode(many[:1])[0], _reference(minilm, many)[0], atol=1e-5)
 
 
 def test_stacking_query_retrieves_stacking_demos_first(real_lib: Library) -> None:
@@ -122,6 +135,7 @@ def test_without_onnxruntime_single_queries_run_eager_and_agree(
     monkeypatch.setattr(minilm, "_onnx", None)
     assert minilm.query_path == "eager"
     texts = ["stack red_block on blue_block", "open the gripper"]
-    batch = minilm.encode(texts)
+    want = _reference(minilm, texts)
+    np.testing.assert_allclose(minilm.encode(texts), want, atol=1e-6)  # a batch: torch's
     for i, t in enumerate(texts):
-        np.testing.assert_allclose(minilm.encode([t])[0], batch[i], atol=1e-5)
+        np.testing.assert_allclose(minilm.encode([t])[0], want[i], atol=1e-5)

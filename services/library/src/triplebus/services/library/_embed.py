@@ -34,6 +34,11 @@ log = logging.getLogger("triplebus.library")
 
 Vectors = npt.NDArray[np.float32]
 
+# A retrieval request carries one query per minimal task. Up to this many texts, encoding them
+# one by one in ONNX Runtime beats torch's padded batch (measured on the 2-core host, p50:
+# 10 vs 19 ms for 2 texts, 27 vs 30 ms for 5, 81 vs 80 ms for 16; 326 vs 309 ms for 64).
+_ONE_BY_ONE_MAX = 16
+
 
 @runtime_checkable
 class Embedder(Protocol):
@@ -295,6 +300,8 @@ class MiniLMEmbedder:
         with self._lock:
             if len(texts) == 1:
                 return self._encode_one(texts[0])
+            if self._onnx is not None and len(texts) <= _ONE_BY_ONE_MAX:
+                return np.vstack([self._encode_one(t) for t in texts])
             vec = self._model.encode(
                 list(texts),
                 batch_size=64,
