@@ -3,7 +3,12 @@
 Every process is `python -c <call main> <package> --config FILE --set ...`: the same entry
 point as its `triplebus-<name>` console script, so a deployment can move any of them to
 another machine.
-Peers meet at `hub`: the controlling process listens there itself; everyone else connects.
+Two topologies. `peers` (the embedded default): the controlling process listens at `hub`,
+everyone else connects there and meshes with the others. `recording-router`: the recorder is
+a Zenoh router listening at `hub` and every other process, the controller included, is its
+client; each message then travels once, to the router, and is recorded where it is routed,
+instead of every publisher sending one more copy to a recorder peer (see the README's
+recorder figures).
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import IO
+from typing import IO, Literal
 
 import msgspec
 from triplebus.runtime import DEFAULT_HUB, BusConfig, ConfigError, Node, NodeConfig
@@ -74,6 +79,16 @@ class DeploymentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     run_dir: str = "runs/up"
     processes: list[ProcSpec] = msgspec.field(default_factory=_default_procs)
     ready_timeout_s: float = 120.0
+    topology: Literal["peers", "recording-router"] = "peers"
+
+    def __post_init__(self) -> None:
+        if self.topology == "recording-router":
+            recorders = sum(p.count for p in self.processes if p.role == "recorder")
+            if recorders != 1:
+                raise ValueError(
+                    f"topology 'recording-router' needs exactly one recorder (the router), "
+                    f"got {recorders}"
+                )
 
 
 def _die_with_parent() -> None:
@@ -131,13 +146,23 @@ class Deployment:
                     f"$.processes: unknown role {spec.role!r}; roles: {sorted(MODULES)}"
                 )
 
+    @property
+    def _routed(self) -> bool:
+        return self.cfg.topology == "recording-router"
+
     def _role_sets(self, role: str, index: int) -> list[str]:
-        bus = json.dumps([self.cfg.hub])
+        hub = json.dumps([self.cfg.hub])
+        if not self._routed:
+            bus = [f"node.bus.connect={hub}"]
+        elif role == "recorder":
+            bus = ["node.bus.mode=router", f"node.bus.listen={hub}", "node.bus.connect=[]"]
+        else:
+            bus = ["node.bus.mode=client", "node.bus.listen=[]", f"node.bus.connect={hub}"]
         # node.role too: a partial [node] table must still name its role to validate.
         sets = [
             f"node.role={role}",
             f"node.ns={self.cfg.ns}",
-            f"node.bus.connect={bus}",
+            *bus,
             f"node.instance={role}-{index}",
         ]
         data = self.run_dir / "data"
@@ -148,31 +173,37 @@ class Deployment:
         return sets
 
     def start(self) -> None:
-        """Spawn every process (logs under `<run_dir>/logs/`)."""
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        """Spawn every process (logs under `<run_dir>/logs/`); with the recording-router
+        topology, all but the recorder, which `controller()` has started."""
+        started = {name for name, _, _ in self.procs}
         for spec in self.cfg.processes:
             for i in range(spec.count):
-                args = [sys.executable, "-c", _LAUNCH, MODULES[spec.role]]
-                if spec.config:
-                    args += ["--config", spec.config]
-                for s in [
-                    *self._role_sets(spec.role, i),
-                    *spec.set,
-                    *self.extra_sets.get(spec.role, []),
-                ]:
-                    args += ["--set", s]
-                log = (self.log_dir / f"{spec.role}-{i}.log").open("wb")
-                proc = subprocess.Popen(
-                    args,
-                    stdin=subprocess.DEVNULL,
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                    env=env,
-                    start_new_session=True,
-                    preexec_fn=_die_with_parent,
-                )
-                self.procs.append((f"{spec.role}-{i}", proc, log))
+                if f"{spec.role}-{i}" not in started:
+                    self._spawn(spec, i)
+
+    def _spawn(self, spec: ProcSpec, index: int) -> subprocess.Popen[bytes]:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        args = [sys.executable, "-c", _LAUNCH, MODULES[spec.role]]
+        if spec.config:
+            args += ["--config", spec.config]
+        for s in [
+            *self._role_sets(spec.role, index),
+            *spec.set,
+            *self.extra_sets.get(spec.role, []),
+        ]:
+            args += ["--set", s]
+        log = (self.log_dir / f"{spec.role}-{index}.log").open("wb")
+        proc = subprocess.Popen(
+            args,
+            stdin=subprocess.DEVNULL,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
+        self.procs.append((f"{spec.role}-{index}", proc, log))
+        return proc
 
     def expected(self) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -290,6 +321,39 @@ class Deployment:
         self.stop()
 
     def controller(self, role: str = "cli") -> Node:
-        """The controlling process's node: it listens on the hub the others connect to."""
-        bus = BusConfig(listen=[self.cfg.hub], connect=[])
+        """The controlling process's node.
+
+        Among peers it listens on the hub the others connect to. With the recording-router
+        topology the hub is the recorder, so this starts the recorder, waits until it
+        listens, and connects to it as a client.
+
+        Raises:
+            RuntimeError: the recorder exited, or did not listen within `ready_timeout_s`.
+        """
+        if not self._routed:
+            bus = BusConfig(listen=[self.cfg.hub], connect=[])
+        else:
+            spec = next(p for p in self.cfg.processes if p.role == "recorder")
+            try:
+                self._wait_listening(self._spawn(spec, 0))
+            except BaseException:
+                self.stop()  # the caller has no deployment to stop yet
+                raise
+            bus = BusConfig(mode="client", listen=[], connect=[self.cfg.hub])
         return Node(NodeConfig(role=role, ns=self.cfg.ns, bus=bus, heartbeat_s=0))
+
+    def _wait_listening(self, proc: subprocess.Popen[bytes]) -> None:
+        host, _, port = self.cfg.hub.partition("/")[2].rpartition(":")
+        host = host.strip("[]")  # tcp/[::1]:7447
+        deadline = time.monotonic() + self.cfg.ready_timeout_s
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(
+                    f"the recording router exited with status {proc.returncode} during "
+                    f"start-up; see {self.log_dir / 'recorder-0.log'}"
+                )
+            with contextlib.suppress(OSError), socket.create_connection((host, int(port)), 0.2):
+                return
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the recording router does not listen on {self.cfg.hub}")
+            time.sleep(0.05)
