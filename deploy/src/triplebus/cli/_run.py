@@ -103,6 +103,12 @@ def _backend_sets(args: argparse.Namespace) -> dict[str, list[str]]:
     return sets
 
 
+_TOPOLOGY_TEXT = {
+    "peers": "peers on loopback",
+    "recording-router": "clients of the recording router on loopback",
+}
+
+
 def _demo(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -114,14 +120,16 @@ def _demo(args: argparse.Namespace) -> int:
         ProcSpec(role=r, count=args.workers if r == "sim" else 1)
         for r in ("recorder", "sim", "library", "simplifier", "solver", "summarizer", "supervisor")
     ]
-    cfg = DeploymentConfig(ns="demo", hub=free_hub(), run_dir=str(run_dir), processes=procs)
+    cfg = DeploymentConfig(
+        ns="demo", hub=free_hub(), run_dir=str(run_dir), processes=procs, topology=args.topology
+    )
     sets = _backend_sets(args)
     backend = (
         ", ".join(f"{r}={' '.join(s)}" for r, s in sets.items()) or "rules (offline, no model)"
     )
     console.print(
-        f"[bold]triplebus demo[/] — peers on loopback ({cfg.hub}), pybullet headless, "
-        f"LLM backend: {backend}"
+        f"[bold]triplebus demo[/] — {_TOPOLOGY_TEXT[cfg.topology]} ({cfg.hub}), pybullet "
+        f"headless, LLM backend: {backend}"
     )
     instructions = args.instruction or DEMO_INSTRUCTIONS
     dep = Deployment(cfg, sets)
@@ -346,6 +354,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="rules | replay:FILE.mcap | openai:MODEL@URL, for all LLM roles or ROLE=SPEC",
     )
     p.add_argument("--timeout", type=float, default=180.0, help="seconds per episode")
+    p.add_argument(
+        "--topology",
+        choices=["peers", "recording-router"],
+        default="peers",
+        help="peers on loopback (default), or the recorder as the Zenoh router with every "
+        "other process its client",
+    )
     p.set_defaults(func=_demo)
 
     p = sub.add_parser(
