@@ -223,9 +223,8 @@ class MiniLMEmbedder:
             )
             with self._torch.inference_mode():
                 for text in probes:
-                    feats = self._features(text)
-                    want = self._eager_mean(feats).numpy()
-                    got = self._run_onnx(session, feats)
+                    want = self._eager_mean(self._features(text)).numpy()
+                    got = self._run_onnx(session, text)
                     if got.shape != want.shape or float(np.abs(got - want).max()) > 1e-4:
                         log.warning("ONNX encoder disagrees with the eager one; using eager")
                         return None
@@ -234,10 +233,16 @@ class MiniLMEmbedder:
             return None
         return session
 
-    @staticmethod
-    def _run_onnx(session: Any, feats: tuple[Any, Any, Any]) -> Vectors:
-        ids, _, types = feats  # one unpadded text: the all-ones mask changes nothing
-        out: Vectors = session.run(None, {INPUTS[0]: ids.numpy(), INPUTS[1]: types.numpy()})[0]
+    def _run_onnx(self, session: Any, text: str) -> Vectors:
+        assert self._direct is not None
+        tokenizer, _, max_len = self._direct
+        # Straight to numpy (no torch tensors on this path); one unpadded text needs no mask.
+        f = tokenizer([text], return_tensors="np", truncation=True, max_length=max_len)
+        ids = f["input_ids"]
+        types = f.get("token_type_ids")
+        if types is None:
+            types = np.zeros_like(ids)
+        out: Vectors = session.run(None, {INPUTS[0]: ids, INPUTS[1]: types})[0]
         return out
 
     def _features(self, text: str) -> tuple[Any, Any, Any]:
@@ -280,14 +285,12 @@ class MiniLMEmbedder:
         # directly (in ONNX Runtime, see `_onnx_direct_path`) and mean-pool, which is what
         # all-MiniLM-L6-v2's Pooling + Normalize do. tests/test_real_model.py checks that
         # both paths agree.
+        if self._onnx is not None:
+            return _normalise(self._run_onnx(self._onnx, text))
         torch = self._torch
         with torch.inference_mode():
             if self._direct is not None:
-                feats = self._features(text)
-                if self._onnx is not None:
-                    vec = self._run_onnx(self._onnx, feats)
-                else:
-                    vec = self._eager_mean(feats).float().cpu().numpy()
+                vec = self._eager_mean(self._features(text)).float().cpu().numpy()
             else:
                 features = self._model.preprocess([text])
                 out = self._model.forward(features)
