@@ -414,6 +414,8 @@ def bench_latency(n: int, tmp: Path, rounds: int = 3) -> dict[str, Any]:
     for _ in range(rounds):
         for name, topology, extra in _INTERLEAVED:
             r = _one_setup(extra, topology, 2 * n, tmp, interleaved=True)
+            if min(len(v) for v in r.values()) < n:
+                raise RuntimeError(f"{name}: more than half of {2 * n} pings were lost")
             on, off = statistics.median(r["recorded"]), statistics.median(r["unrecorded"])
             ab[name].append(100.0 * (on - off) / off)
     ab_p50 = {k: statistics.median(v) for k, v in ab.items()}
