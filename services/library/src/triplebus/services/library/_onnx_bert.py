@@ -2,11 +2,12 @@
 
 This is what the library's single-query path runs in ONNX Runtime (see `_embed.py`). The
 graph is built here from the model's own weights rather than exported from torch: for one
-text of n tokens every tensor can stay 2-D (n x hidden), so each linear layer is one fused
-Gemm (bias included), query/key/value are one Gemm, and there is no shape arithmetic of a
-general batched export, which the torch exporters produce by the hundred per query (and
-the TorchScript one is deprecated, the torch.export one takes ~6 s and its graph runs
-slower). No attention mask is needed: one text has no padding.
+text of n tokens the linear layers work on 2-D (n x hidden) tensors, so each is one fused
+Gemm (bias included) and query/key/value are one Gemm; the only reshapes are constant ones
+around attention, not the shape arithmetic of a general batched export, which the torch
+exporters produce by the hundred per query (and the TorchScript one is deprecated, the
+torch.export one takes ~6 s and its graph runs slower). No attention mask is needed: one
+text has no padding.
 
 Only the plain BERT layout is built (absolute positions, exact-erf GELU, post-LayerNorm);
 for anything else `bert_mean_pool_graph` raises `UnsupportedModel` and the caller keeps torch.
