@@ -234,24 +234,20 @@ class MiniLMEmbedder:
         return session
 
     def _run_onnx(self, session: Any, text: str) -> Vectors:
-        assert self._direct is not None
-        tokenizer, _, max_len = self._direct
         # Straight to numpy (no torch tensors on this path); one unpadded text needs no mask.
-        f = tokenizer([text], return_tensors="np", truncation=True, max_length=max_len)
-        ids = f["input_ids"]
-        types = f.get("token_type_ids")
-        if types is None:
-            types = np.zeros_like(ids)
+        ids, _, types = self._features(text, tensors="np")
         out: Vectors = session.run(None, {INPUTS[0]: ids, INPUTS[1]: types})[0]
         return out
 
-    def _features(self, text: str) -> tuple[Any, Any, Any]:
+    def _features(self, text: str, tensors: str = "pt") -> tuple[Any, Any, Any]:
+        """(input ids, attention mask, token types) of one text, as torch (`pt`) or numpy
+        (`np`) arrays."""
         assert self._direct is not None
         tokenizer, _, max_len = self._direct
-        f = tokenizer([text], return_tensors="pt", truncation=True, max_length=max_len)
+        f = tokenizer([text], return_tensors=tensors, truncation=True, max_length=max_len)
         types = f.get("token_type_ids")
         if types is None:
-            types = self._torch.zeros_like(f["input_ids"])
+            types = f["input_ids"] * 0  # one segment; works for either array type
         return f["input_ids"], f["attention_mask"], types
 
     def _eager_mean(self, feats: tuple[Any, Any, Any]) -> Any:
