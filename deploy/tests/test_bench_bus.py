@@ -17,14 +17,15 @@ def test_bench_bus_json_reports_every_kind_and_ratio() -> None:
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]
     figures = json.loads(out.stdout)
-    for kind in ("raw_fifo", "raw_callback", "typed"):
+    for kind in ("raw_fifo", "raw_callback", "typed", "json_only"):
         for size in (256, 4096):
             rtt = figures[kind][f"rtt_{size}"]
             assert 0 < rtt["p50_us"] <= rtt["p99_us"]
             bursts = figures[kind][f"tput_{size}_bursts"]
             assert len(bursts) == 2 and min(bursts) > 0
     assert set(figures["ratios"]) == {
-        f"{what}_{size}_typed_over_{base}"
+        f"{what}_{size}_{kind}_over_{base}"
         for size in (256, 4096)
+        for kind in ("typed", "json_only")
         for what, base in (("rtt_p50", "raw"), ("tput", "raw"), ("tput", "raw_callback"))
     }

@@ -6,7 +6,11 @@ typed layer: header, encode, decode, dispatch. A raw receiver takes each sample'
 bytes out of Zenoh, as any consumer of a message must; the typed one also decodes them.
 
 Raw delivery is measured two ways: through a Rust FIFO drained by one Python thread (how
-the runtime receives) and through Zenoh's own callback. Measurements interleave: pings
+the runtime receives) and through Zenoh's own callback. A fourth kind, `json_only`, is the
+bound on any typed runtime: the same message shape JSON-encoded and decoded with msgspec over
+a raw FIFO, with a constant header built inline and no runtime code at all (no counter, no
+id, no type check, no dispatch). What separates it from raw is the codec; what separates
+typed from it is the runtime. Measurements interleave: pings
 alternate kind by kind, and throughput runs in short bursts that cycle through the kinds,
 so load bursts on this 2-core machine land on all kinds alike. Every burst must arrive
 complete (congestion control BLOCK); a lost message fails the benchmark.
@@ -33,13 +37,13 @@ from typing import Any
 import msgspec
 from triplebus.runtime import BusConfig, Node, NodeConfig
 from triplebus.runtime._node import _each_sample
-from triplebus.schemas import Event, topics
+from triplebus.schemas import Event, Header, topics
 
 __all__ = ["run_bench"]
 
 _SIZES = (256, 4096)
 _NS = "bench"
-_KINDS = ("raw_fifo", "raw_callback", "typed")
+_KINDS = ("raw_fifo", "raw_callback", "typed", "json_only")
 _CHILD_ROLE = "bench-echo"
 _WARMUP_PINGS = 100
 _REPORT_TIMEOUT_S = 30.0
@@ -110,6 +114,18 @@ def _raw_publisher(node: Node, key: str) -> Any:
     return node.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
 
 
+_encode = msgspec.json.encode
+_decode = msgspec.json.Decoder(Event).decode
+
+
+def _json_only(sender: str, kind: str, text: str, parent_id: str = "") -> bytes:
+    """A `json_only` message: an Event with a constant header, encoded; nothing else."""
+    header = Header(
+        msg_id=sender + "/1", parent_id=parent_id, sender=sender, sent_ns=time.time_ns(), seq=1
+    )
+    return _encode(Event(header=header, kind=kind, message=text))
+
+
 # --- child side --------------------------------------------------------------------------
 
 
@@ -146,6 +162,19 @@ def _child(port: int) -> None:
 
             keep.append(_RawSub(node, _raw_key(kind, "ping"), raw_echo, kind))
             keep.append(_RawSub(node, _raw_key(kind, "data"), on_data, kind))
+        json_pong = _raw_publisher(node, _raw_key("json_only", "pong")).put
+        json_count = counters["json_only"]
+
+        def json_echo(sample: Any) -> None:
+            ping = _decode(sample.payload.to_bytes())
+            json_pong(_json_only(_CHILD_ROLE, "pong", ping.message, ping.header.msg_id))
+
+        def json_data(sample: Any) -> None:
+            _decode(sample.payload.to_bytes())
+            json_count.hit()
+
+        keep.append(_RawSub(node, _raw_key("json_only", "ping"), json_echo, "raw_fifo"))
+        keep.append(_RawSub(node, _raw_key("json_only", "data"), json_data, "raw_fifo"))
         typed_pong = node.publisher(_typed_topic("pong")).put
         done = node.publisher(_typed_topic("done")).put
         typed = counters["typed"]
@@ -196,8 +225,18 @@ class _Parent:
 
         # Declared before the pongs: once `handshake` has a pong back, the child knows this.
         node.subscribe(_typed_topic("done"), on_done)
+
+        def raw_pong(sample: Any) -> None:
+            sample.payload.to_bytes()  # a raw receiver takes the bytes, as the child's do
+            self.got.set()
+
+        def json_pong(sample: Any) -> None:
+            _decode(sample.payload.to_bytes())
+            self.got.set()
+
         for kind in ("raw_fifo", "raw_callback"):
-            self.keep.append(_RawSub(node, _raw_key(kind, "pong"), lambda _s: self.got.set(), kind))
+            self.keep.append(_RawSub(node, _raw_key(kind, "pong"), raw_pong, kind))
+        self.keep.append(_RawSub(node, _raw_key("json_only", "pong"), json_pong, "raw_fifo"))
         node.subscribe(_typed_topic("pong"), lambda _m: self.got.set())
         self._stop = node.publisher(_typed_topic("stop")).put
 
@@ -241,6 +280,24 @@ class _Parent:
             return sent
 
         self.burst["typed"] = typed_burst
+        json_ping = _raw_publisher(node, _raw_key("json_only", "ping")).put
+        json_data = _raw_publisher(node, _raw_key("json_only", "data")).put
+        me = node.instance
+        self.ping["json_only"] = lambda: json_ping(_json_only(me, "ping", pad))
+
+        def json_burst(seconds: float) -> int:
+            # `_json_only` inlined: this is the bound, so not even a helper call is paid.
+            encode, now, msg_id = _encode, time.time_ns, me + "/1"
+            sent = 0
+            deadline = time.perf_counter() + seconds
+            while time.perf_counter() < deadline:
+                for _ in range(1000):
+                    header = Header(msg_id=msg_id, sender=me, sent_ns=now(), seq=1)
+                    json_data(encode(Event(header=header, kind="bench", message=pad)))
+                sent += 1000
+            return sent
+
+        self.burst["json_only"] = json_burst
 
     def handshake(self, timeout: float = 30.0) -> None:
         """Ping each kind until it answers: subscription declarations take a moment to
@@ -344,16 +401,18 @@ def run_bench(seconds: float, pings: int, as_json: bool, rounds: int = 5) -> int
     console = Console(stderr=True)
     with console.status("starting…") as status:
         figures = _measure(seconds, pings, rounds, lambda s: status.update(s))
-    raw, raw_cb, typed = (figures[k] for k in _KINDS)
+    raw, raw_cb = figures["raw_fifo"], figures["raw_callback"]
     ratios: dict[str, float] = {}
     for size in _SIZES:
-        ratios[f"rtt_p50_{size}_typed_over_raw"] = (
-            typed[f"rtt_{size}"]["p50_us"] / raw[f"rtt_{size}"]["p50_us"]
-        )
-        ratios[f"tput_{size}_typed_over_raw"] = typed[f"tput_{size}"] / raw[f"tput_{size}"]
-        ratios[f"tput_{size}_typed_over_raw_callback"] = (
-            typed[f"tput_{size}"] / raw_cb[f"tput_{size}"]
-        )
+        for name in ("typed", "json_only"):
+            res = figures[name]
+            ratios[f"rtt_p50_{size}_{name}_over_raw"] = (
+                res[f"rtt_{size}"]["p50_us"] / raw[f"rtt_{size}"]["p50_us"]
+            )
+            ratios[f"tput_{size}_{name}_over_raw"] = res[f"tput_{size}"] / raw[f"tput_{size}"]
+            ratios[f"tput_{size}_{name}_over_raw_callback"] = (
+                res[f"tput_{size}"] / raw_cb[f"tput_{size}"]
+            )
     out = {**figures, "rounds": rounds, "burst_s": seconds, "ratios": ratios}
     if as_json:
         print(json.dumps(out))
@@ -362,7 +421,13 @@ def run_bench(seconds: float, pings: int, as_json: bool, rounds: int = 5) -> int
     for col in ("", "RTT p50 µs", "RTT p99 µs", "one-way msg/s (median burst)"):
         table.add_column(col, justify="right")
     for size in _SIZES:
-        for name, res in (("raw (fifo)", raw), ("raw (callback)", raw_cb), ("typed", typed)):
+        for name, kind in (
+            ("raw (fifo)", "raw_fifo"),
+            ("raw (callback)", "raw_callback"),
+            ("typed", "typed"),
+            ("JSON only (bound)", "json_only"),
+        ):
+            res = figures[kind]
             table.add_row(
                 f"{name} {size} B",
                 f"{res[f'rtt_{size}']['p50_us']:.0f}",

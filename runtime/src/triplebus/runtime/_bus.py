@@ -74,50 +74,47 @@ class Bus(Protocol):
     def close(self) -> None: ...
 
 
-class HeaderFactory:
-    """Builds headers cheaply: `msg_id` = `<instance>/<seq>`, no uuid per message.
+def header_factory(sender: str) -> Callable[..., Header]:
+    """A function that builds headers cheaply: `msg_id` = `<sender>/<seq>`, no uuid per message.
 
-    This runs once per published message, so it avoids everything avoidable: one counter,
-    one string concatenation, one struct, and only the fields that differ from their
-    defaults passed by keyword (each keyword costs msgspec a lookup).
+    It runs once per published message, so it avoids everything avoidable: one counter, one
+    string concatenation, one struct, and only the fields that differ from their defaults
+    passed by keyword (each keyword costs msgspec a lookup). It is a closure rather than an
+    object with `__call__`, whose calls go through a bound-method lookup: 0.32 -> 0.27 µs.
     """
+    prefix = sender + "/"
+    counter = itertools.count(1)  # next() on a count is atomic under the GIL
 
-    __slots__ = ("_counter", "_prefix", "_sender")
-
-    def __init__(self, sender: str) -> None:
-        self._sender = sender
-        self._prefix = sender + "/"
-        self._counter = itertools.count(1)  # next() on a count is atomic under the GIL
-
-    def __call__(
-        self,
+    def header(
         parent: Message | None = None,
         episode_id: str | None = None,
         _header: type[Header] = Header,
         _now: Callable[[], int] = time.time_ns,
+        _next: Callable[[itertools.count[int]], int] = next,
+        _str: type[str] = str,
     ) -> Header:
-        seq = next(self._counter)
+        seq = _next(counter)
         if parent is None:
             if not episode_id:
-                return _header(
-                    msg_id=self._prefix + str(seq), sender=self._sender, sent_ns=_now(), seq=seq
-                )
+                return _header(msg_id=prefix + _str(seq), sender=sender, sent_ns=_now(), seq=seq)
             return _header(
-                msg_id=self._prefix + str(seq),
+                msg_id=prefix + _str(seq),
                 episode_id=episode_id,
-                sender=self._sender,
+                sender=sender,
                 sent_ns=_now(),
                 seq=seq,
             )
         ph = parent.header
         return _header(
-            msg_id=self._prefix + str(seq),
+            msg_id=prefix + _str(seq),
             episode_id=ph.episode_id if episode_id is None else episode_id,
             parent_id=ph.msg_id,
-            sender=self._sender,
+            sender=sender,
             sent_ns=_now(),
             seq=seq,
         )
+
+    return header
 
 
 class PeerTable:

@@ -14,13 +14,13 @@ from typing import Any
 import msgspec
 from triplebus.runtime._bus import (
     Handler,
-    HeaderFactory,
     PeerCallback,
     PeerTable,
     Pending,
     ReplyCache,
     answer,
     draining_reply,
+    header_factory,
     request_loop,
 )
 from triplebus.runtime.errors import DecodeError, NoPeer, PeerLost
@@ -142,7 +142,7 @@ class FakeBus:
         self.role, self.ns = role, ns
         self.instance = instance or f"{role}-fake"
         self.network = network or FakeNetwork()
-        self.header: Callable[..., Header] = HeaderFactory(self.instance)
+        self.header: Callable[..., Header] = header_factory(self.instance)
         self.dropped_malformed = 0
         self._peers = PeerTable()
         self._pending = Pending()

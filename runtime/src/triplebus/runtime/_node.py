@@ -23,13 +23,13 @@ from typing import Any
 import msgspec
 from triplebus.runtime._bus import (
     Handler,
-    HeaderFactory,
     PeerCallback,
     PeerTable,
     Pending,
     ReplyCache,
     answer,
     draining_reply,
+    header_factory,
     request_loop,
 )
 from triplebus.runtime._config import NodeConfig, default_instance, zenoh_config
@@ -126,7 +126,8 @@ class TypedPublisher:
 
     `put` is a closure rather than a method: it runs once per message, and reading its
     state from closure cells instead of slots cuts this layer's own cost per message from
-    0.26 to 0.21 µs. The type check is done once per message class.
+    0.26 to 0.21 µs. The type check is done once per message class, and a message of
+    exactly the topic's type skips even the set lookup.
     """
 
     __slots__ = ("put", "topic")
@@ -145,14 +146,14 @@ def _typed_put(
     expected = topic.type
     ok: set[type] = set()
 
-    def typed_put(msg: Message) -> None:
+    def typed_put(msg: Message, _type: type[type] = type) -> None:
         """Encode and publish one message.
 
         Raises:
             TypeError: the message is not of the topic's type.
         """
-        cls = type(msg)
-        if cls not in ok:
+        cls = _type(msg)
+        if cls is not expected and cls not in ok:
             if not isinstance(msg, expected):
                 raise TypeError(
                     f"{cls.__name__} cannot be published on {topic.key!r}, "
@@ -185,7 +186,7 @@ class Node:
         self.role = config.role
         self.instance = config.instance or default_instance(config.role)
         self.stats = NodeStats()
-        self.header: Callable[..., Header] = HeaderFactory(self.instance)
+        self.header: Callable[..., Header] = header_factory(self.instance)
         self._peers = PeerTable()
         self._pending = Pending()
         self._replies = ReplyCache()
