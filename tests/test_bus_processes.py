@@ -186,3 +186,30 @@ def test_a_request_nobody_could_take_is_reported_as_unsent() -> None:
         (ev,) = got
         assert ev.kind == "unsent" and ev.header.seq > req.header.seq
         assert ev.detail == {"seq": req.header.seq, "msg_id": req.header.msg_id, "role": "sim"}
+
+
+def test_a_typed_publisher_checks_the_type_of_every_message() -> None:
+    """The fast path (a message of exactly the topic's type) and the union path deliver;
+    a message of another type is refused every time, not only the first."""
+    port = free_port()
+    with Node(NodeConfig(role="cli", instance="c", ns="t", bus=hub(port), heartbeat_s=0)) as me:
+        events: list[Event] = []
+        requests: list[ExecuteRequest] = []
+        both = threading.Semaphore(0)
+        me.subscribe(topics.event("t", "cli", "c"), lambda m: (events.append(m), both.release()))
+        req_topic = topics.rpc_request("t", "sim", "w1")
+        me.subscribe(req_topic, lambda m: (requests.append(m), both.release()))
+        time.sleep(0.3)  # the subscriptions reach the session's own publishers
+        put_event = me.publisher(topics.event("t", "cli", "c")).put
+        put_request = me.publisher(req_topic).put
+        for _ in range(2):
+            with pytest.raises(TypeError, match="cannot be published"):
+                put_event(ExecuteRequest(header=me.header(), code="x = 1"))
+            with pytest.raises(TypeError, match="cannot be published"):
+                put_request(Event(header=me.header(), kind="k", message=""))
+        put_event(Event(header=me.header(), kind="k", message="hello"))
+        put_request(ExecuteRequest(header=me.header(), code="x = 1"))
+        assert both.acquire(timeout=10) and both.acquire(timeout=10)
+        assert [e.message for e in events] == ["hello"]
+        assert [r.code for r in requests] == ["x = 1"]
+        assert me.stats.published == 2
