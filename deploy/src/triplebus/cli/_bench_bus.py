@@ -6,14 +6,17 @@ typed layer: header, encode, decode, dispatch. A raw receiver takes each sample'
 bytes out of Zenoh, as any consumer of a message must; the typed one also decodes them.
 
 Raw delivery is measured two ways: through a Rust FIFO drained by one Python thread (how
-the runtime receives) and through Zenoh's own callback. A fourth kind, `json_only`, is the
-bound on any typed runtime: the same message shape JSON-encoded and decoded with msgspec over
-a raw FIFO, with a constant header built inline and no runtime code at all (no counter, no
-id, no type check, no dispatch). What separates it from raw is the codec; what separates
-typed from it is the runtime. Measurements interleave: pings
-alternate kind by kind, and throughput runs in short bursts that cycle through the kinds,
-so load bursts on this 2-core machine land on all kinds alike. Every burst must arrive
-complete (congestion control BLOCK); a lost message fails the benchmark.
+the runtime receives) and through Zenoh's own callback.
+
+A fourth kind, `json_only`, is the bound on any typed runtime with a msgspec JSON wire: the
+same message shape encoded and decoded over a raw FIFO, its header built inline and
+constant, and no runtime code at all (no counter, no id, no type check, no dispatch). What
+separates it from raw is the codec; what separates typed from it is the runtime.
+
+Measurements interleave: pings alternate kind by kind, and throughput runs in short bursts
+that cycle through the kinds, so load bursts on this 2-core machine land on all kinds alike.
+Every burst must arrive complete (congestion control BLOCK); a lost message fails the
+benchmark.
 
 The parent process is the measurer; a child process (this module with `child PORT`) echoes
 pings and counts bursts.
