@@ -1,6 +1,6 @@
 """triplebus runtime: the node loop on Zenoh, typed pub/sub and request/reply, discovery,
 config loading, errors, and a `FakeBus` for unit tests. LLM backends live in
-`triplebus.runtime.llm`; the sandbox's static code check in `triplebus.runtime.codecheck`.
+`triplebus.runtime.llm`. The policy contract (API table, static code check) is `triplebus.policy`.
 """
 
 from triplebus.runtime._bus import Bus, Handler, PeerCallback, Subscription
@@ -18,6 +18,7 @@ from triplebus.runtime._node import Node, NodeStats, TypedPublisher
 from triplebus.runtime._signals import SignalStop, stop_on_signals
 from triplebus.runtime.errors import (
     BusError,
+    Busy,
     ConfigError,
     DecodeError,
     NoPeer,
@@ -33,6 +34,7 @@ __all__ = [
     "Bus",
     "BusConfig",
     "BusError",
+    "Busy",
     "ConfigError",
     "DecodeError",
     "FakeBus",
