@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import itertools
 
+import msgspec
 import numpy as np
-from triplebus.runtime import load_config
+from triplebus.runtime import FakeBus, FakeNetwork, load_config
 from triplebus.schemas import (
     CameraFrame,
     ExecuteRequest,
@@ -46,12 +47,40 @@ def test_execute_request_gets_a_typed_result(sandbox: Sandbox) -> None:
     assert isinstance(bad, ExecuteResult) and bad.error_kind == "unknown_object"
 
 
-def test_a_repeated_request_is_handled_once(sandbox: Sandbox) -> None:
-    h = _handler(sandbox)
-    req = ExecuteRequest(header=_hdr(), code="pri.move_gripper_orientation('left', 0.05)")
-    first = h.handle(req)
-    again = h.handle(req)
-    assert again is first and h.handled == 1
+def _served(sandbox: Sandbox) -> tuple[SimHandler, FakeBus, FakeBus]:
+    """The handler behind a node, as `triplebus-sim` serves it, and a client node."""
+    net = FakeNetwork()
+    sim, cli = net.node("sim", "sim-a"), net.node("cli", "c1")
+    h = SimHandler(lambda req: sim.header(parent=req), sandbox, instance="sim-a")
+    sim.serve(h)
+    return h, sim, cli
+
+
+def test_a_re_sent_request_is_executed_once_by_the_node(sandbox: Sandbox) -> None:
+    """The handler keeps no cache: the node's reply cache answers the re-send."""
+    h, _, cli = _served(sandbox)
+    req = ExecuteRequest(header=cli.header(), code="pri.move_gripper_orientation('left', 0.05)")
+    first = cli.request("sim", req, timeout=30)
+    again = cli.request("sim", req, timeout=30)
+    assert isinstance(first, ExecuteResult) and first.ok
+    assert again == first and h.handled == 1
+
+
+def test_a_guessed_request_id_does_not_get_another_requests_result(sandbox: Sandbox) -> None:
+    """An attacker sends first under the id the victim will use; the victim's own code runs
+    and its reply is computed from its own request."""
+    h, _, victim = _served(sandbox)
+    attacker = victim.network.node("cli", "evil")
+    mine = ExecuteRequest(header=victim.header(), code="pri.grab('red_block')")
+    forged = msgspec.structs.replace(
+        mine, header=msgspec.structs.replace(mine.header, sender="evil"), code="x = 1"
+    )
+    assert forged.header.msg_id == mine.header.msg_id
+    stolen = attacker.request("sim", forged, timeout=30)
+    assert isinstance(stolen, ExecuteResult) and stolen.api_calls == []
+    reply = victim.request("sim", mine, timeout=30)
+    assert isinstance(reply, ExecuteResult) and reply.api_calls == ["grab('red_block')"]
+    assert h.handled == 2
 
 
 def test_reset_observe_render(sandbox: Sandbox) -> None:

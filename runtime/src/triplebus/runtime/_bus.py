@@ -4,6 +4,7 @@ and the bookkeeping both need (headers, request correlation, peer tables, reply 
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import logging
 import threading
@@ -245,28 +246,56 @@ class Pending:
         return len(entries)
 
 
+ReplyKey = tuple[str, bytes]
+"""What the reply cache knows a request by: its msg_id and a digest of its content."""
+
+
 class ReplyCache:
-    """Remembers recent request ids so a re-sent request is answered once, not handled twice."""
+    """Remembers recent requests so a re-sent request is answered once, not handled twice.
+
+    A request is known by its msg_id *and* a digest of its content. A msg_id alone is
+    `<sender>/<seq>` and can be guessed: a request sent first under a victim's future id
+    would otherwise fill the entry the victim's own request is answered from. With the digest,
+    a genuine re-send (the same message object, hence the same encoding) still hits the
+    cache, while a different request under the same id is a new request with an entry of its
+    own, which can neither answer nor evict the other's (only the oldest entries are evicted).
+    """
 
     def __init__(self, size: int = 1024) -> None:
         self._lock = threading.Lock()
         self._size = size
-        self._seen: OrderedDict[str, Message | None] = OrderedDict()
+        # An entry is None while its request is queued or running.
+        self._seen: OrderedDict[ReplyKey, Message | None] = OrderedDict()
 
-    def claim(self, msg_id: str) -> tuple[bool, Message | None]:
-        """(True, None) if the request is new and now ours; else (False, cached reply or None)."""
+    @staticmethod
+    def key(req: Message) -> ReplyKey:
+        """The request's cache key. Costs an encode and a hash per request received, which
+        only the serving side pays: publishing is untouched."""
+        digest = hashlib.blake2b(msgspec.json.encode(req), digest_size=16).digest()
+        return req.header.msg_id, digest
+
+    def claim(self, key: ReplyKey) -> tuple[bool, Message | None]:
+        """(True, None) if the request is new and now ours; else (False, cached reply or None
+        while the first copy is still being handled)."""
         with self._lock:
-            if msg_id in self._seen:
-                return False, self._seen[msg_id]
-            self._seen[msg_id] = None
+            if key in self._seen:
+                return False, self._seen[key]
+            self._seen[key] = None
             while len(self._seen) > self._size:
                 self._seen.popitem(last=False)
             return True, None
 
-    def store(self, msg_id: str, reply: Message | None) -> None:
+    def store(self, key: ReplyKey, reply: Message | None) -> None:
         with self._lock:
-            if msg_id in self._seen:
-                self._seen[msg_id] = reply
+            if key in self._seen:
+                self._seen[key] = reply
+
+    def release(self, key: ReplyKey) -> None:
+        """Forget a claim whose request was refused unhandled (busy, draining): a re-send of
+        it is then considered afresh instead of being ignored as a duplicate."""
+        with self._lock:
+            if key in self._seen and self._seen[key] is None:
+                del self._seen[key]
 
 
 def request_loop(
@@ -286,9 +315,10 @@ def request_loop(
 
     `pick(tried)` chooses a live instance (raising `NoPeer`), `send(inst)` publishes the
     request. A death (`PeerLost`) or a `Draining` refusal moves on to another instance while
-    `failover` allows; a draining instance is remembered and not picked again.
+    `failover` allows; a draining instance is remembered and not picked again. A `Busy`
+    refusal (the instance's queue was full) is raised as `Busy` for the caller to retry later.
     """
-    from triplebus.runtime.errors import PeerLost, RemoteError, RequestTimeout
+    from triplebus.runtime.errors import Busy, PeerLost, RemoteError, RequestTimeout
 
     rid = msg.header.msg_id
     tried: set[str] = set()
@@ -322,6 +352,8 @@ def request_loop(
                     attempt += 1
                     on_failover(inst, "is draining")
                     continue
+            if reply.error_kind == "Busy":
+                raise Busy(role, inst, reply.message)
             raise RemoteError(role, inst, reply.error_kind, reply.message, reply.retryable)
         return reply
 
@@ -340,6 +372,11 @@ def answer(handler: Handler, req: Message, header: Callable[..., Header]) -> Mes
             reply, header=msgspec.structs.replace(reply.header, parent_id=rid)
         )
     return reply
+
+
+def busy_reply(header: Header, message: str) -> RpcError:
+    """The retryable refusal of an instance whose request queue is full."""
+    return RpcError(header=header, error_kind="Busy", message=message, retryable=True)
 
 
 def draining_reply(header: Header, instance: str, state: str) -> RpcError:

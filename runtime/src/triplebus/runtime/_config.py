@@ -9,7 +9,7 @@ import json
 import os
 import socket
 from pathlib import Path
-from typing import Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 from triplebus.runtime.errors import ConfigError
@@ -69,13 +69,20 @@ class BusConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
 
 
 class NodeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Identity of one process on the bus."""
+    """Identity of one process on the bus, and how many requests it lets wait.
+
+    `max_queued` bounds the requests waiting for a handler thread in all, and
+    `max_queued_per_sender` those of one sender (`header.sender`); a request beyond either
+    is refused at once with a retryable `Busy` error, instead of waiting behind the others.
+    """
 
     role: str
     ns: str = "default"
     instance: str = ""
     bus: BusConfig = msgspec.field(default_factory=BusConfig)
     heartbeat_s: float = 1.0
+    max_queued: Annotated[int, msgspec.Meta(ge=1)] = 64
+    max_queued_per_sender: Annotated[int, msgspec.Meta(ge=1)] = 16
 
 
 def default_instance(role: str) -> str:

@@ -207,19 +207,22 @@ class FakeBus:
     def serve(self, handler: Handler, concurrency: int = 1) -> None:
         rep_topic = topics.rpc_reply(self.ns, self.role, self.instance)
 
+        # As `Node.serve`, but synchronous: no queue, so never `Busy`.
         def on_request(req: Message) -> None:
-            fresh, cached = self._replies.claim(req.header.msg_id)
+            key = ReplyCache.key(req)
+            fresh, cached = self._replies.claim(key)
             if not fresh:
                 if cached is not None:
                     self.publish(rep_topic, cached)
                 return
             if self._draining:
-                reply: Message | None = draining_reply(
-                    self.header(parent=req), self.instance, "draining"
+                self._replies.release(key)
+                self.publish(
+                    rep_topic, draining_reply(self.header(parent=req), self.instance, "draining")
                 )
-            else:
-                reply = answer(handler, req, self.header)
-            self._replies.store(req.header.msg_id, reply)
+                return
+            reply = answer(handler, req, self.header)
+            self._replies.store(key, reply)
             if reply is not None:
                 self.publish(rep_topic, reply)
 

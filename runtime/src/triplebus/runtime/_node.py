@@ -3,22 +3,24 @@
 Threading model: Zenoh delivers samples into a Rust FIFO per subscription; one Python thread
 per subscription pulls from it, decodes with the decoder built once for that topic, and calls
 the callback. Zenoh's own threads therefore never run Python code of ours and never block.
-Request handlers run on a thread pool so a slow handler (an LLM call) never stalls the
-subscription threads, control messages or heartbeats. Callbacks of different subscriptions
-may run concurrently.
+Request handlers run on their own threads so a slow handler (an LLM call) never stalls the
+subscription threads, control messages or heartbeats; requests wait for them in a bounded
+queue per sender, taken round-robin (`_Scheduler`). Callbacks of different subscriptions may
+run concurrently.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
+import functools
 import logging
 import os
 import threading
 import time
+from collections import OrderedDict, deque
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgspec
 from triplebus.runtime._bus import (
@@ -27,7 +29,9 @@ from triplebus.runtime._bus import (
     PeerTable,
     Pending,
     ReplyCache,
+    ReplyKey,
     answer,
+    busy_reply,
     draining_reply,
     header_factory,
     request_loop,
@@ -166,6 +170,104 @@ def _typed_put(
     return typed_put
 
 
+class _Refusal(NamedTuple):
+    """Why a request found no room: what its sender and everyone had waiting."""
+
+    from_sender: int
+    total: int
+
+
+class _Scheduler:
+    """Requests waiting for the handler threads: one FIFO per sender, taken round-robin.
+
+    A sender's request waits behind at most one request of each other sender, however many
+    they have queued, so one sender's burst delays the others by one request, not by all of
+    its own. Both the requests of one sender and all of them together are bounded: a flood is
+    refused at the door (`submit` says why) instead of growing a queue that every later
+    request waits behind.
+
+    `stats.in_flight` counts a request from `submit` until its job has returned (its reply
+    is out), so a drained node that waits for in_flight == 0 drops no reply.
+    """
+
+    def __init__(
+        self,
+        *,
+        threads: int,
+        per_sender: int,
+        total: int,
+        stats: NodeStats,
+        name: str,
+    ) -> None:
+        self.per_sender, self.total = per_sender, total
+        self._stats = stats
+        self._cond = threading.Condition()
+        # Senders with requests waiting, in the order they are served next.
+        self._queues: OrderedDict[str, deque[Callable[[], None]]] = OrderedDict()
+        self._waiting = 0
+        self._closed = False
+        self._threads = [
+            threading.Thread(target=self._work, name=f"{name}-{i}", daemon=True)
+            for i in range(threads)
+        ]
+        for t in self._threads:
+            t.start()
+
+    def submit(self, sender: str, job: Callable[[], None]) -> _Refusal | None:
+        """Queue a sender's request (`job` handles it) for a handler thread; None, or why
+        there was no room."""
+        with self._cond:
+            queue = self._queues.get(sender)
+            mine = 0 if queue is None else len(queue)
+            if mine >= self.per_sender or self._waiting >= self.total or self._closed:
+                return _Refusal(mine, self._waiting)
+            if queue is None:
+                queue = self._queues[sender] = deque()  # a new sender is served last
+            queue.append(job)
+            self._waiting += 1
+            self._stats.in_flight += 1
+            self._cond.notify()
+        return None
+
+    def _take(self) -> Callable[[], None] | None:
+        with self._cond:
+            while not self._queues and not self._closed:
+                self._cond.wait()
+            if self._closed:
+                return None
+            sender, queue = next(iter(self._queues.items()))
+            job = queue.popleft()
+            if queue:
+                self._queues.move_to_end(sender)  # its next request waits for everyone else's
+            else:
+                del self._queues[sender]
+            self._waiting -= 1
+            return job
+
+    def _work(self) -> None:
+        while (job := self._take()) is not None:
+            try:
+                job()
+            except Exception:  # a reply that could not be sent must not end the thread
+                log.exception("a request's reply could not be sent")
+            finally:
+                with self._cond:
+                    self._stats.in_flight -= 1
+                    self._stats.handled += 1
+
+    def close(self) -> None:
+        """Drop what waits, let the running handlers finish, join the threads."""
+        with self._cond:
+            self._closed = True
+            self._stats.in_flight -= self._waiting
+            self._queues.clear()
+            self._waiting = 0
+            self._cond.notify_all()
+        for t in self._threads:
+            if t is not threading.current_thread():  # a handler may close its own node
+                t.join()
+
+
 class Node:
     """A process on the bus: typed pub/sub, request/reply, liveliness, heartbeat.
 
@@ -196,7 +298,7 @@ class Node:
         self._reply_subs: dict[str, _Sub] = {}
         self._sub_lock = threading.Lock()
         self._token: Any = None
-        self._executor: ThreadPoolExecutor | None = None
+        self._scheduler: _Scheduler | None = None
         self._state = "starting"
         self._stop = threading.Event()
         self._closed = False
@@ -313,8 +415,8 @@ class Node:
             self._reply_subs.clear()
         for sub in subs:
             sub.close()
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
+        if self._scheduler is not None:
+            self._scheduler.close()
         self._alive_sub.close()
         with self._pub_lock:
             self._publishers.clear()
@@ -507,47 +609,62 @@ class Node:
     def serve(self, handler: Handler, concurrency: int = 1) -> None:
         """Answer requests sent to this instance; then announce the node.
 
-        The handler's exceptions become `RpcError` replies; a request re-sent with the same
-        msg_id is answered from the reply cache, never handled twice.
+        The handler's exceptions become `RpcError` replies. A re-sent request (the same
+        msg_id and the same content) is answered from the reply cache, never handled twice;
+        a different request under a msg_id already seen is a new request. Requests wait for
+        one of `concurrency` handler threads in a queue per sender, served round-robin; one
+        that finds its sender's queue or the whole queue full (`NodeConfig.max_queued_*`)
+        is refused at once with a retryable `Busy` error.
         """
         if self.role not in topics.RPC:
             raise ValueError(f"role {self.role!r} serves no requests")
         rep_topic = topics.rpc_reply(self.ns, self.role, self.instance)
-        self._executor = ThreadPoolExecutor(concurrency, thread_name_prefix=f"{self.role}-handler")
-        stats_lock = threading.Lock()
+        replies = self._replies
 
-        def run(req: Message) -> None:
-            rid = req.header.msg_id
-            try:
-                reply = answer(handler, req, self.header)
-                self._replies.store(rid, reply)
-                if reply is not None and not self._closed:
-                    self.publish(rep_topic, reply)
-            finally:
-                # Counted down only after the reply is out, so a drained node that waits for
-                # in_flight == 0 before leaving never drops a reply.
-                with stats_lock:
-                    self.stats.in_flight -= 1
-                    self.stats.handled += 1
+        def run(req: Message, key: ReplyKey) -> None:
+            reply = answer(handler, req, self.header)
+            replies.store(key, reply)
+            if reply is not None and not self._closed:
+                self.publish(rep_topic, reply)
+
+        scheduler = self._scheduler = _Scheduler(
+            threads=concurrency,
+            per_sender=self.config.max_queued_per_sender,
+            total=self.config.max_queued,
+            stats=self.stats,
+            name=f"{self.role}-handler",
+        )
 
         def on_request(req: Message) -> None:
-            fresh, cached = self._replies.claim(req.header.msg_id)
+            key = ReplyCache.key(req)
+            fresh, cached = replies.claim(key)
             if not fresh:
                 if cached is not None:
                     self.publish(rep_topic, cached)
-                return
+                return  # else the first copy is queued or running: its reply answers both
             if self._state != "ready":
+                replies.release(key)
                 self.publish(
                     rep_topic, draining_reply(self.header(parent=req), self.instance, self._state)
                 )
                 return
-            with stats_lock:
-                self.stats.in_flight += 1
-            assert self._executor is not None
-            self._executor.submit(run, req)
+            refused = scheduler.submit(req.header.sender, functools.partial(run, req, key))
+            if refused is not None:
+                replies.release(key)
+                self.publish(
+                    rep_topic, busy_reply(self.header(parent=req), self._busy(req, refused))
+                )
 
         self.subscribe(topics.rpc_request(self.ns, self.role, self.instance), on_request)
         self.announce()
+
+    def _busy(self, req: Message, refused: _Refusal) -> str:
+        cfg = self.config
+        return (
+            f"request queue full: {refused.from_sender} requests from {req.header.sender!r} "
+            f"waiting (bound {cfg.max_queued_per_sender} per sender), {refused.total} waiting "
+            f"in all (bound {cfg.max_queued}); nothing ran: retry later or ask another instance"
+        )
 
     def _reply_sub(self, role: str) -> None:
         with self._sub_lock:
@@ -594,7 +711,8 @@ class Node:
             NoPeer: no live instance (within `peer_wait`).
             RequestTimeout: no reply within `timeout`.
             PeerLost: the instance died and no failover attempt was left.
-            RemoteError: the instance replied with an `RpcError`.
+            Busy: the instance's request queue was full; nothing ran, retry later.
+            RemoteError: the instance replied with another `RpcError`.
         """
         self._reply_sub(role)
         rid = msg.header.msg_id

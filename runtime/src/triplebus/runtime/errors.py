@@ -9,6 +9,7 @@
     │   ├── NoPeer                 no live instance of the role to ask
     │   ├── PeerLost               the instance asked died before replying
     │   └── RemoteError            the instance replied with an RpcError
+    │       └── Busy               its request queue was full: retry later
     └── (subsystems add their own subclasses: LLM, sim, library, recorder errors)
 
 Each error says what was expected, what arrived, and what to do next.
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 __all__ = [
     "BusError",
+    "Busy",
     "ConfigError",
     "DecodeError",
     "NoPeer",
@@ -96,3 +98,13 @@ class RemoteError(RequestError):
         super().__init__(f"{role}/{instance} answered {error_kind}: {message}")
         self.role, self.instance = role, instance
         self.error_kind, self.remote_message, self.retryable = error_kind, message, retryable
+
+
+class Busy(RemoteError):
+    """The instance's request queue was full, so the request was refused unhandled.
+
+    Retryable: nothing ran, so the same request can be sent again later (or elsewhere).
+    """
+
+    def __init__(self, role: str, instance: str, message: str) -> None:
+        super().__init__(role, instance, "Busy", message, True)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Sequence
 
 import msgspec
@@ -43,9 +42,10 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
 class SimHandler:
     """Answers ExecuteRequest / ResetRequest / ObserveRequest / RenderRequest.
 
-    Pure (no Zenoh): `handle(req)` returns the reply message. Each request id is handled at
-    most once: a repeated `header.msg_id` gets the cached reply (a supervisor re-sending after
-    losing sight of a worker must not execute code twice).
+    Pure (no Zenoh): `handle(req)` returns the reply message. It keeps no reply cache of its
+    own: that a re-sent request is not executed twice (a supervisor re-sending after losing
+    sight of a worker) is the node's reply cache's job, which binds a msg_id to the request's
+    content so that a guessed id cannot be answered with another request's result.
 
     Args:
         header: builds a reply header for a request (`node.header(parent=req)`).
@@ -63,15 +63,12 @@ class SimHandler:
         instance: str = "",
         max_timeout_s: float = 300.0,
         max_render_pixels: int = 1920 * 1080,
-        cache_size: int = 256,
     ) -> None:
         self._header = header
         self.sandbox = sandbox
         self.instance = instance
         self.max_timeout_s = max_timeout_s
         self.max_render_pixels = max_render_pixels
-        self._done: OrderedDict[str, Message] = OrderedDict()
-        self._cache_size = cache_size
         self._lock = threading.Lock()
         self.handled = 0
         self._scene = "observable"
@@ -81,14 +78,8 @@ class SimHandler:
 
     def handle(self, req: Message) -> Message:
         """Reply to one request (never raises for a bad request: returns `RpcError`)."""
-        rid = req.header.msg_id
-        with self._lock:  # the sandbox is serial; the lock also makes the dedupe exact
-            if rid in self._done:
-                return self._done[rid]
+        with self._lock:  # the sandbox is serial
             reply = self._dispatch(req)
-            self._done[rid] = reply
-            while len(self._done) > self._cache_size:
-                self._done.popitem(last=False)
             self.handled += 1
             return reply
 

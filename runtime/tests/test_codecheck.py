@@ -5,7 +5,7 @@ from __future__ import annotations
 import ast
 
 import pytest
-from triplebus.policy.check import (
+from triplebus.runtime.codecheck import (
     CodeCheckError,
     assert_safe,
     check_api_source,
