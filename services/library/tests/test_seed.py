@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from triplebus.runtime import codecheck
+from triplebus.policy import check as codecheck
 from triplebus.services.library import SEED_FAMILIES, check_demo_code, load_seed
 
 # LDIP's primitives. The encapsulated APIs (move_gripper_orientation, stack_object_on_object,

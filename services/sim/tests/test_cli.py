@@ -1,10 +1,13 @@
-"""The CLI: `sim exec`, `sim reground` (on a small task file), parser registration."""
+"""The CLI: `sim exec` (one or several programs on one sandbox), `sim reground` (on a small
+task file), parser registration."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 from triplebus.services.sim import cli
@@ -18,23 +21,122 @@ def test_register_adds_sim_and_bench_sim() -> None:
     cli.register_bench(bench)
     args = parser.parse_args(["sim", "exec", "x.py", "--scene", "partial", "--json"])
     assert args.func is cli._cmd_exec and args.scene == "partial" and args.json
+    assert parser.parse_args(["sim", "exec", "a.py", "b.py"]).files == [Path("a.py"), Path("b.py")]
     args = parser.parse_args(["sim", "reground", "t.json", "--workers", "1"])
-    assert args.func is cli._cmd_reground and args.workers == 1
+    assert args.func is cli._cmd_reground and args.workers == 1 and args.scene is None
     assert parser.parse_args(["bench", "sim", "--limit", "3"]).func is cli._cmd_bench
+
+
+def _exec(capsys: pytest.CaptureFixture[str], *argv: str | Path) -> tuple[int, dict[str, Any]]:
+    code = cli.main(["exec", *map(str, argv), "--json"])
+    return code, json.loads(capsys.readouterr().out)
 
 
 def test_exec_json_and_render(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     policy = tmp_path / "p.py"
     policy.write_text("```python\npri.grab('red_block')\npri.say('hi')\n```\n")
     png = tmp_path / "out.png"
-    assert cli.main(["exec", str(policy), "--json", "--render", str(png)]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["ok"] and out["said"] == ["hi"] and out["final_state"]["gripper_state"] == "close"
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    code, out = _exec(capsys, policy, "--render", png)
+    assert code == 0 and out["ok"] and out["scene"] == "observable"
+    (run,) = out["programs"]
+    assert run["said"] == ["hi"] and run["final_state"]["gripper_state"] == "close"
+    assert run["api_calls"] == 2 and run["calls"] == ["grab('red_block')", "say('hi')"]
+    assert run["render"] == str(png) and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     policy.write_text("x = 1\npri.grab('nothing')\n")
-    assert cli.main(["exec", str(policy), "--json"]) == 1
-    bad = json.loads(capsys.readouterr().out)
+    code, out = _exec(capsys, policy)
+    (bad,) = out["programs"]
+    assert code == 1 and not out["ok"]
     assert bad["error_kind"] == "unknown_object" and bad["error_line"] == 2
+
+
+def test_exec_reports_each_program_run_on_one_sandbox(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    good, bad = tmp_path / "good.py", tmp_path / "bad.py"
+    good.write_text("pri.grab('red_block')\npri.say('hi')\n")
+    bad.write_text("x = 1\npri.grab('nothing')\n")
+    png = tmp_path / "view.png"
+    code, out = _exec(capsys, good, bad, good, "--render", png)
+    assert code == 1 and not out["ok"]
+    runs = out["programs"]
+    assert [r["file"] for r in runs] == [str(good), str(bad), str(good)]
+    assert [r["ok"] for r in runs] == [True, False, True]
+    assert runs[1]["error_kind"] == "unknown_object" and runs[1]["error_line"] == 2
+    assert "'nothing'" in runs[1]["error_message"]
+    assert [r["api_calls"] for r in runs] == [2, 0, 2]
+    assert all(r["wall_time_s"] > 0 for r in runs)
+    assert len({r["worker_pid"] for r in runs}) == 1 and runs[0]["worker_pid"] is not None
+    # The same program from a reset scene ends in the same state, whatever ran before.
+    assert runs[0]["final_digest"] and runs[0]["final_digest"] == runs[2]["final_digest"]
+    assert runs[0]["final_state"] == runs[2]["final_state"]
+    assert [r["render"] for r in runs] == [str(tmp_path / "view-1.png"), "",
+                                           str(tmp_path / "view-3.png")]  # fmt: skip
+    assert (tmp_path / "view-3.png").is_file() and not (tmp_path / "view-2.png").exists()
+    # The table names each program, its result and its final-state digest.
+    assert cli.main(["exec", str(good), str(bad)]) == 1
+    table = capsys.readouterr().out
+    assert "unknown_object" in table and runs[0]["final_digest"] in table
+
+
+def test_exec_detects_the_scene_from_the_object_names(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    policy = tmp_path / "p.py"
+    policy.write_text("pri.grab('block2')\n")
+    code, out = _exec(capsys, policy)
+    assert code == 0 and out["scene"] == "partial"
+    assert "block2" in out["programs"][0]["final_state"]["objects"]
+    code, out = _exec(capsys, policy, "--scene", "observable")
+    assert code == 1 and out["programs"][0]["error_kind"] == "unknown_object"
+
+
+# A probe whose final state depends on the scene it starts from and on `np.pi` / `math.pi`.
+_PROBE = """\
+pos, quat = pri.get_obj_pose('green_block')
+pri.move(pos + np.array([0.0, 0.05 * math.cos(np.pi), 0.25 + 0.05 * math.sin(math.pi / 2)]), quat)
+pri.say(repr(float(np.pi)) + ' ' + repr(math.pi))
+"""
+
+
+def test_exec_world_changes_do_not_carry_over(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    probe, mover = tmp_path / "probe.py", tmp_path / "mover.py"
+    probe.write_text(_PROBE)
+    # Accepted by the static check; leaves the red block and the arm somewhere else.
+    mover.write_text("pri.pick_and_place_next_to('red_block', 'green_block', 'left', 0.1)\n")
+    code, alone = _exec(capsys, probe)
+    assert code == 0
+    code, after = _exec(capsys, mover, probe, probe)
+    assert code == 0
+    ref = alone["programs"][0]
+    moved, *probes = after["programs"]
+    # The mover did change the world: the red block is somewhere else at its end.
+    red = ref["final_state"]["objects"]["red_block"]["position"]
+    assert math.dist(moved["final_state"]["objects"]["red_block"]["position"], red) > 0.05
+    for p in probes:
+        assert p["final_state"] == ref["final_state"] and p["final_digest"] == ref["final_digest"]
+        assert p["said"] == ref["said"] and p["calls"] == ref["calls"]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="today's sandbox keeps the np/math modules between runs, so `np.pi = 4.0` (accepted "
+    "by the static check) changes the next program; remove this mark once the sandbox "
+    "gives every run fresh modules or refuses the assignment",
+)
+def test_exec_interpreter_changes_do_not_carry_over(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    probe, mutator = tmp_path / "probe.py", tmp_path / "mutator.py"
+    probe.write_text(_PROBE)
+    mutator.write_text("np.pi = 4.0\nmath.pi = 4.0\npri.say('changed')\n")
+    _, alone = _exec(capsys, probe)
+    _, after = _exec(capsys, mutator, probe)
+    ref, (_, p) = alone["programs"][0], after["programs"]
+    assert p["said"] == ref["said"] == [f"{math.pi!r} {math.pi!r}"]
+    assert p["final_state"] == ref["final_state"]
 
 
 @pytest.mark.slow

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import pytest
 from triplebus.services.sim import Sandbox
 
@@ -130,15 +128,3 @@ def test_empty_environment(sandbox: Sandbox) -> None:
     with open(f"/proc/{pid}/environ", "rb") as f:
         env = f.read()
     assert b"PATH=" not in env and b"HOME=" not in env
-
-
-def test_no_network(sandbox: Sandbox) -> None:
-    from triplebus.services.sim._executor import network_isolation_available
-
-    if not network_isolation_available():
-        pytest.skip("this host does not permit network namespaces (`unshare -n`)")
-    assert sandbox.isolate_network
-    pid = sandbox.pid
-    assert pid is not None
-    # A fresh network namespace holds only a (down) loopback device.
-    assert os.readlink(f"/proc/{pid}/ns/net") != os.readlink("/proc/self/ns/net")

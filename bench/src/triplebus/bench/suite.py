@@ -27,6 +27,7 @@ from typing import Any
 import msgspec
 from triplebus.bench.levels import complexity
 from triplebus.schemas import Goal, WorldState
+from triplebus.services.sim.reground import detect_scene
 
 __all__ = ["BenchTask", "Suite", "detect_scene", "file_digest", "load_suite"]
 
@@ -66,19 +67,6 @@ class Suite:
 def file_digest(path: str | Path) -> str:
     """sha256 of the file's bytes (the re-grounding cache key)."""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
-def detect_scene(raw: list[dict[str, Any]]) -> str:
-    """`partial` when the file scores `block1_goal`..., or says so in a `scene` field;
-    otherwise `observable`."""
-    for t in raw:
-        if t.get("scene") in ("observable", "partial"):
-            return str(t["scene"])
-        gp = t.get("goal_pos")
-        if gp:
-            keys = json.loads(gp) if isinstance(gp, str) else gp
-            return "partial" if any(k.startswith("block") for k in keys) else "observable"
-    return "observable"
 
 
 def _goal_dict(g: Goal | None) -> dict[str, Any] | None:

@@ -1,6 +1,6 @@
 """triplebus runtime: the node loop on Zenoh, typed pub/sub and request/reply, discovery,
 config loading, errors, and a `FakeBus` for unit tests. LLM backends live in
-`triplebus.runtime.llm`; the sandbox's static code check in `triplebus.runtime.codecheck`.
+`triplebus.runtime.llm`. The policy contract (API table, static code check) is `triplebus.policy`.
 """
 
 from triplebus.runtime._bus import Bus, Handler, PeerCallback, Subscription

@@ -321,6 +321,9 @@ class ExecuteResult(Message, frozen=True, kw_only=True):
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     worker: str = ""
+    # What isolated the program's process, e.g. "namespaces (...), seccomp (...)"; a reply
+    # from a worker started with `unsafe_no_isolation` says "UNSAFE ...".
+    isolation: str = ""
 
 
 class ResetRequest(Message, frozen=True, kw_only=True):

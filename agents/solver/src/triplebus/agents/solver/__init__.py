@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import msgspec
 from triplebus.runtime import Bus, Handler, Node
-from triplebus.runtime.codecheck import check_code
+from triplebus.policy.check import check_code
 from triplebus.runtime.llm import BUILTIN_APIS, LLMClient, parse_solver
 from triplebus.runtime.service import LLMRole, LLMRoleConfig, run_service
 from triplebus.schemas import SolveRequest, SolveResult

@@ -14,7 +14,7 @@ APIs"):
 
 Demonstration code follows the same call rules at module level (it may use the API appended
 with it). These checks are about provenance, not sandboxing: the simulator's executor is what
-contains code at run time. The library adds `triplebus.runtime.codecheck`'s allow-list verdict
+contains code at run time. The library adds `triplebus.policy.check`'s allow-list verdict
 (the sandbox's own check) to these.
 """
 

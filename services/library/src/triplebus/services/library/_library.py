@@ -28,7 +28,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from triplebus.runtime import codecheck
+from triplebus.policy import check as codecheck
 from triplebus.schemas import ApiDef, Demonstration
 from triplebus.services.library._check import check_api_source, check_demo_code
 from triplebus.services.library._embed import Embedder
@@ -308,7 +308,7 @@ class Library:
         """Append a learned API and/or a demonstration as one new version.
 
         The API is checked statically (`_check.check_api_source` for provenance, plus
-        `triplebus.runtime.codecheck`, the sandbox's allow-list); the demonstration's code may
+        `triplebus.policy.check`, the sandbox's allow-list); the demonstration's code may
         call the library's APIs and the new one.
         A demonstration with an empty id gets `learned-<version>`; its `apis` are derived from
         its code when empty. With `delete_similar`, demonstrations more similar than the

@@ -19,7 +19,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from triplebus.services.sim._apidocs import API_DOCS, BUILTIN_API_NAMES, builtin_api_defs
+from triplebus.policy.api import API_DOCS, BUILTIN_API_NAMES, builtin_api_defs
 from triplebus.services.sim._errors import (
     ApiUsageError,
     SandboxError,

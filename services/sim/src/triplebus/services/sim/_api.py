@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
-from triplebus.services.sim._apidocs import API_DOCS, DIRECTIONS, OBJ_POSE_Z_OFFSET
+from triplebus.policy.api import API_DOCS, DIRECTIONS, OBJ_POSE_Z_OFFSET
 from triplebus.services.sim._errors import ApiUsageError
 
 if TYPE_CHECKING:
@@ -59,7 +59,8 @@ def _fmt(v: Any) -> str:
 
 
 class RobotAPI:
-    """The object bound to `pri` in policy code.
+    """The robot API the sim worker serves: each `pri.<api>(...)` a policy process sends
+    becomes a call of the method of that name (its arguments as they crossed the pipe).
 
     Args:
         world: the simulated world it drives.
@@ -72,27 +73,11 @@ class RobotAPI:
         self.said: list[str] = []
         self._max_said = max_said
         self._max_calls = max_calls
-        self._learned: dict[str, Callable[..., Any]] = {}
 
-    def __getattr__(self, name: str) -> Callable[..., Any]:
-        # Learned APIs are reachable as `pri.<name>` like the built-in ones.
-        learned = self.__dict__.get("_learned", {})
-        if name in learned:
-            return learned[name]  # type: ignore[no-any-return]
-        raise AttributeError(name)
-
-    def add_learned(self, name: str, fn: Callable[..., Any]) -> None:
-        """Expose a learned API (already checked and compiled) as `pri.<name>`."""
-
-        def logged(*args: Any, **kwargs: Any) -> Any:
-            self._log(name, args, kwargs)
-            return fn(*args, **kwargs)
-
-        logged.__name__ = name
-        self._learned[name] = logged
-        # An instance attribute shadows the class's method, so a learned definition of an
-        # encapsulated API (stack_object_on_object, ...) is the one that runs.
-        self.__dict__[name] = logged
+    def log_call(self, name: str, args: Sequence[Any], kwargs: dict[str, Any]) -> None:
+        """Record a call in `calls` (learned APIs, which run in the policy process, report
+        theirs through this)."""
+        self._log(name, tuple(args), kwargs)
 
     def _log(self, name: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
         if len(self.calls) < self._max_calls:

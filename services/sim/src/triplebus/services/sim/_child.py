@@ -1,15 +1,16 @@
-"""The sandbox process: owns the pybullet worlds and runs checked policy code.
+"""The sim worker process: owns the pybullet worlds and serves the robot API to policy processes.
 
-Started by `Sandbox` as `python -I -m triplebus.services.sim._child <memory_mb>` with an empty
-environment, cwd "/", and (when available) inside a fresh network namespace (`unshare -n`).
-It reads one JSON job per line on stdin and writes one JSON reply per line on the original
-stdout; fd 1 itself is pointed at /dev/null first because pybullet prints to C stdout.
+Started by `Sandbox` as `python -I -m triplebus.services.sim._child <memory_mb> <unsafe>` with
+an empty environment and cwd "/". It reads one JSON job per line on stdin and writes one JSON
+reply per line on the original stdout; fd 1 itself is pointed at /dev/null first because
+pybullet prints to C stdout.
 
-Limits applied here (the parent adds a hard wall-clock deadline and kills on overrun):
-RLIMIT_AS (memory), RLIMIT_FSIZE = 0 (no file writes), RLIMIT_CORE = 0, and per job a
-RLIMIT_CPU soft limit (SIGXCPU -> an uncatchable `CpuLimit`) plus a wall timer (SIGALRM ->
-`WallTimeout`). The hard CPU limit stays unlimited (a lowered hard limit could never be raised
-again for the next job); a C call that ignores both signals is killed by the parent's deadline.
+The worker is trusted and never runs model-written code. For each program it asks its zygote
+(`triplebus.policy._zygote`, started in an isolated sandbox by `_isolation.zygote_command`)
+for a fresh policy process, hands it the program over a pipe, answers each `pri` call on its
+`RobotAPI`, and decides the outcome itself: the final state and the API call log are read from
+its own world, and a process that overruns, breaks the protocol or dies is killed and reported
+as such. If the sandbox cannot be established, every program is refused with the reason.
 """
 
 from __future__ import annotations
@@ -21,26 +22,41 @@ import sys
 os.environ["OPENBLAS_NUM_THREADS"] = "1"
 os.environ["OMP_NUM_THREADS"] = "1"
 
-import ast
-import math
+import contextlib
+import json
 import resource
 import signal
+import socket
+import subprocess
+import threading
 import time
-import traceback
-from types import FrameType, TracebackType
 from typing import Any
 
 import msgspec
 import numpy as np
-from triplebus.runtime.codecheck import SAFE_BUILTIN_NAMES, strip_allowed_imports
+from triplebus.policy._wire import (
+    Call,
+    Done,
+    Enter,
+    FrameError,
+    FromPolicy,
+    Raise,
+    Ret,
+    Start,
+    read_frame_before,
+    write_frame,
+)
+from triplebus.policy.api import BUILTIN_API_NAMES
 from triplebus.services.sim._api import RobotAPI
 from triplebus.services.sim._errors import SimError
+from triplebus.services.sim._isolation import zygote_command
 from triplebus.services.sim._observe import ground_truth_objects
 from triplebus.services.sim._protocol import (
     ErrorReply,
     ExecJob,
     ExecReply,
     Job,
+    NativeJob,
     ObserveJob,
     ObserveReply,
     RenderJob,
@@ -52,64 +68,241 @@ from triplebus.services.sim._protocol import (
 from triplebus.services.sim._scene import load_scene
 from triplebus.services.sim._world import SimWorld
 
-__all__ = ["CpuLimit", "WallTimeout", "main"]
+__all__ = ["PolicyRunner", "main"]
 
-POLICY_FILE = "<policy>"
+_MAX_FRAME = 1 << 20  # a call's arguments or a Done with 64 KiB of output fit many times over
 _MAX_PRINT = 64 * 1024
+_MAX_MESSAGE = 4000
+_REPORT_GRACE_S = 1.0  # time a program has past its budget to report its own timeout
+_ZYGOTE_START_S = 30.0
+_CONTROL_TIMEOUT_S = 5.0
+
+# What a policy process may say about how its program ended; anything else is a lie or a bug.
+_CHILD_KINDS = frozenset(
+    {"", "timeout", "cpu_limit", "syntax", "recursion", "memory", "name_error",
+     "runtime_error", "api_usage", "unknown_object", "unreachable", "unknown_scene", "sim"}
+)  # fmt: skip
 
 
-class WallTimeout(BaseException):
-    """The job ran past its wall-clock budget."""
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    raise TypeError(f"cannot send a {type(value).__name__}")
 
 
-class CpuLimit(BaseException):
-    """The job used more CPU time than its budget."""
+class _Refused(Exception):
+    """The sandbox cannot run programs; the message says why."""
 
 
-def _on_alarm(signum: int, frame: FrameType | None) -> None:
-    raise WallTimeout()
+class PolicyRunner:
+    """The worker's zygote, and the policy process of the program being run.
 
+    Args:
+        memory_mb: RLIMIT_AS of each policy process.
+        unsafe: run the zygote without namespaces, view or user change (development only).
+        seccomp: load the seccomp filter in each policy process (only tests turn it off).
+    """
 
-def _on_xcpu(signum: int, frame: FrameType | None) -> None:
-    raise CpuLimit()
+    def __init__(self, memory_mb: int, unsafe: bool, *, seccomp: bool = True) -> None:
+        self.memory_mb = memory_mb
+        self.unsafe = unsafe
+        self.seccomp = seccomp
+        self.isolation = ""
+        self.refusal = ""
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._ctrl: socket.socket | None = None
+        self._stderr = b""
+        self._encode = msgspec.json.Encoder(enc_hook=_plain).encode
+        self._decode = msgspec.json.Decoder(FromPolicy).decode
 
+    # --- the zygote ------------------------------------------------------------------------
 
-class _Printer:
-    """`print` for policy code: output is kept (bounded) instead of reaching any stream."""
-
-    def __init__(self) -> None:
-        self.parts: list[str] = []
-        self.size = 0
-
-    def __call__(self, *args: Any, sep: str = " ", end: str = "\n", **_: Any) -> None:
-        if self.size >= _MAX_PRINT:
+    def start(self) -> None:
+        """Start the zygote if it is not running; on failure `refusal` says why."""
+        if self._proc is not None and self._proc.poll() is None:
             return
-        text = sep.join(str(a) for a in args) + end
-        text = text[: _MAX_PRINT - self.size]
-        self.parts.append(text)
-        self.size += len(text)
+        self.stop()
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        try:
+            cmd = zygote_command(theirs.fileno(), unsafe=self.unsafe, seccomp=self.seccomp)
+        except (FileNotFoundError, OSError) as exc:
+            ours.close()
+            theirs.close()
+            self.refusal = f"the sandbox cannot be built here: {exc}"
+            return
+        self.isolation = cmd.isolation
+        proc = subprocess.Popen(
+            cmd.argv,
+            pass_fds=(theirs.fileno(),),
+            env={},
+            cwd="/",
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
+        theirs.close()
+        assert proc.stderr is not None
+        threading.Thread(target=self._drain, args=(proc.stderr,), daemon=True).start()
+        ours.settimeout(_ZYGOTE_START_S)
+        try:
+            ready = json.loads(ours.recv(4096) or b"{}")
+        except (OSError, ValueError):
+            ready = {}
+        if not ready.get("ready"):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            ours.close()
+            time.sleep(0.05)  # let the drain thread take the last of stderr
+            why = self._stderr.decode(errors="replace").strip().splitlines()[-3:]
+            self.refusal = (
+                "the sandbox for policy processes did not start "
+                f"(exit status {proc.returncode}): {' / '.join(why) or 'no output'}. "
+                "It needs util-linux (unshare, mount, setpriv), libseccomp, and the right to "
+                "create namespaces (root, or unprivileged user namespaces)"
+            )
+            return
+        ours.settimeout(_CONTROL_TIMEOUT_S)
+        self._proc, self._ctrl, self.refusal = proc, ours, ""
+
+    def _drain(self, stream: Any) -> None:
+        for chunk in iter(lambda: stream.read1(4096), b""):
+            self._stderr = (self._stderr + chunk)[-8192:]
+
+    def stop(self) -> None:
+        proc, self._proc = self._proc, None
+        if self._ctrl is not None:
+            self._ctrl.close()
+            self._ctrl = None
+        if proc is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+    def _control(self, op: str, fds: list[int] | None = None) -> dict[str, Any]:
+        assert self._ctrl is not None
+        body = json.dumps({"op": op}).encode()
+        if fds:
+            socket.send_fds(self._ctrl, [body], fds)
+        else:
+            self._ctrl.send(body)
+        reply = self._ctrl.recv(4096)
+        if not reply:
+            raise OSError("the zygote closed its control socket")
+        return json.loads(reply)  # type: ignore[no-any-return]
+
+    # --- one program -------------------------------------------------------------------------
+
+    def run(self, start: Start, api: RobotAPI | None) -> ExecReply:
+        """Run one program in a fresh policy process, serving its calls on `api`."""
+        self.start()
+        if self.refusal:
+            raise _Refused(self.refusal)
+        t0 = time.perf_counter()
+        p2c_r, p2c_w = os.pipe()
+        c2p_r, c2p_w = os.pipe()
+        try:
+            try:
+                self._control("spawn", [p2c_r, c2p_w])
+            finally:
+                os.close(p2c_r)
+                os.close(c2p_w)
+            os.set_blocking(p2c_w, False)
+            deadline = time.monotonic() + max(1.0, start.timeout_s) + _REPORT_GRACE_S
+            done, worker_kind, worker_message = self._serve(start, api, p2c_w, c2p_r, deadline)
+            status = self._control("reap").get("status")
+        except OSError as exc:
+            # The zygote is gone or stuck: restart it for the next program.
+            self.stop()
+            return ExecReply(
+                ok=False,
+                error_kind="sandbox",
+                error_message=f"the policy sandbox failed: {exc}",
+                wall_time_s=time.perf_counter() - t0,
+                isolation=self.isolation,
+            )
+        finally:
+            os.close(p2c_w)
+            os.close(c2p_r)
+        kind, message, line, printed = worker_kind, worker_message, None, ""
+        if done is not None:
+            printed = done.printed[:_MAX_PRINT]
+            if not worker_kind:
+                kind, message, line = done.error_kind, done.error_message, done.error_line
+                if kind not in _CHILD_KINDS:
+                    kind, message = "protocol", f"the policy process reported {kind[:40]!r}"
+        elif not worker_kind:
+            kind, message = _death(status)
+        return ExecReply(
+            ok=not kind,
+            error_kind=kind,
+            error_message=message[:_MAX_MESSAGE],
+            error_line=line,
+            api_calls=api.calls if api is not None else [],
+            said=api.said if api is not None else [],
+            printed=printed,
+            wall_time_s=time.perf_counter() - t0,
+            isolation=self.isolation,
+            exit_status=status if isinstance(status, int) else None,
+        )
+
+    def _serve(
+        self, start: Start, api: RobotAPI | None, wfd: int, rfd: int, deadline: float
+    ) -> tuple[Done | None, str, str]:
+        """Answer the program's calls until it is done; (its Done, worker's kind, message)."""
+        try:
+            write_frame(wfd, self._encode(start), deadline)
+            while True:
+                msg = self._decode(read_frame_before(rfd, _MAX_FRAME, deadline))
+                match msg:
+                    case Done():
+                        return msg, "", ""
+                    case Call(api=name, args=args, kwargs=kwargs):
+                        write_frame(wfd, self._answer(api, name, args, kwargs), deadline)
+                    case Enter(api=name, args=args, kwargs=kwargs):
+                        if api is not None:
+                            api.log_call(name, args, kwargs)
+        except TimeoutError:
+            budget = max(1.0, start.timeout_s)
+            return None, "timeout", f"policy code ran longer than {budget:.3g} s (wall time)"
+        except FrameError as exc:
+            if "closed" in str(exc):
+                return None, "", ""  # it died: the exit status says how
+            return None, "protocol", f"the policy process broke the protocol: {exc}"
+        except msgspec.DecodeError as exc:
+            return None, "protocol", f"the policy process sent an invalid frame: {exc}"
+
+    def _answer(
+        self, api: RobotAPI | None, name: str, args: list[Any], kw: dict[str, Any]
+    ) -> bytes:
+        if api is None or name not in BUILTIN_API_NAMES:
+            return self._encode(Raise(kind="api_usage", message=f"unknown robot API pri.{name}"))
+        try:
+            return self._encode(Ret(value=getattr(api, name)(*args, **kw)))
+        except SimError as exc:
+            return self._encode(Raise(kind=exc.kind, message=str(exc)))
+        except MemoryError:
+            return self._encode(Raise(kind="memory", message="the robot ran out of memory"))
 
 
-def _safe_builtins(printer: _Printer) -> dict[str, Any]:
-    import builtins
-
-    out = {name: getattr(builtins, name) for name in SAFE_BUILTIN_NAMES if name != "print"}
-    out["print"] = printer
-    return out
-
-
-def _policy_line(tb: TracebackType | None) -> int | None:
-    line = None
-    for frame, lineno in traceback.walk_tb(tb):
-        if frame.f_code.co_filename == POLICY_FILE:
-            line = lineno
-    return line
+def _death(status: Any) -> tuple[str, str]:
+    # Only called when the process ended without a Done: its exit status is the only witness.
+    if status in (-signal.SIGXCPU, -signal.SIGKILL):
+        return "cpu_limit", "the policy process hit its CPU limit"
+    if isinstance(status, int) and status < 0:
+        name = signal.Signals(-status).name if -status in signal.valid_signals() else status
+        return "crash", f"the policy process was killed by {name}"
+    return "crash", f"the policy process died (exit status {status}) without reporting"
 
 
-class _Child:
-    def __init__(self) -> None:
+class _Worker:
+    def __init__(self, memory_mb: int, unsafe: bool) -> None:
         self.worlds: dict[str, SimWorld] = {}
         self.current: SimWorld | None = None
+        self.policies = PolicyRunner(memory_mb, unsafe)
 
     def world(self, scene: str) -> SimWorld:
         if scene not in self.worlds:
@@ -122,6 +315,15 @@ class _Child:
             match job:
                 case ExecJob():
                     return self.execute(job)
+                case NativeJob(code=code, timeout_s=timeout_s):
+                    start = Start(
+                        code=code,
+                        apis=[],
+                        timeout_s=timeout_s,
+                        memory_mb=self.policies.memory_mb,
+                        unrestricted=True,
+                    )
+                    return self.policies.run(start, None)
                 case ResetJob(scene=scene, layout_seed=seed):
                     fresh = self.world(scene)
                     fresh.reset(seed)
@@ -142,124 +344,75 @@ class _Child:
                     w = self.current or self.world("observable")
                     rgb, depth, cam = w.render_rgbd(width, height)
                     return RenderReply(rgb=rgb.tobytes(), depth=depth.tobytes(), camera=cam)
+        except _Refused as exc:
+            return ErrorReply(kind="isolation_unavailable", message=str(exc))
         except SimError as exc:
             return ErrorReply(kind=exc.kind, message=str(exc))
         except MemoryError:
-            return ErrorReply(kind="memory", message="out of memory in the sandbox")
+            return ErrorReply(kind="memory", message="out of memory in the sim worker")
         return ErrorReply(kind="protocol", message=f"unknown job {type(job).__name__}")
 
     def execute(self, job: ExecJob) -> ExecReply:
-        t0 = time.perf_counter()
         world = self.world(job.scene)
         if job.reset or self.current is not world:
             world.reset(job.layout_seed)
         self.current = world
         steps0 = world.steps
         api = RobotAPI(world)
-        printer = _Printer()
-        ns: dict[str, Any] = {"__builtins__": _safe_builtins(printer), "pri": api, "np": np}
-        ns["math"] = math
-        kind, message, line = "", "", None
-        used = resource.getrusage(resource.RUSAGE_SELF)
-        cpu_now = used.ru_utime + used.ru_stime
-        budget = max(1.0, job.timeout_s)
-        soft = math.ceil(cpu_now + budget)
-        try:
-            for name, source in job.apis:
-                # Learned APIs were checked by the parent; they share the policy namespace so
-                # they can call `pri` and each other.
-                exec(compile(source, f"<api:{name}>", "exec"), ns)
-                api.add_learned(name, ns[name])
-            tree = strip_allowed_imports(ast.parse(job.code, filename=POLICY_FILE))
-            code = compile(tree, POLICY_FILE, "exec")
-            resource.setrlimit(resource.RLIMIT_CPU, (soft, resource.RLIM_INFINITY))
-            signal.setitimer(signal.ITIMER_REAL, budget)
-            try:
-                exec(code, ns)
-            finally:
-                signal.setitimer(signal.ITIMER_REAL, 0)
-                resource.setrlimit(resource.RLIMIT_CPU, (resource.RLIM_INFINITY,) * 2)
-        except WallTimeout as exc:
-            kind, message = "timeout", f"policy code ran longer than {budget:.3g} s (wall time)"
-            line = _policy_line(exc.__traceback__)
-        except CpuLimit as exc:
-            kind, message = "cpu_limit", f"policy code used more than {budget:.3g} s of CPU"
-            line = _policy_line(exc.__traceback__)
-        except SimError as exc:
-            kind, message, line = exc.kind, str(exc), _policy_line(exc.__traceback__)
-        except SyntaxError as exc:
-            kind, message, line = "syntax", f"syntax error: {exc.msg}", exc.lineno
-        except RecursionError as exc:
-            kind, message = "recursion", "maximum recursion depth exceeded"
-            line = _policy_line(exc.__traceback__)
-        except MemoryError as exc:
-            kind, message = "memory", "policy code ran out of memory"
-            line = _policy_line(exc.__traceback__)
-        except NameError as exc:
-            kind, message, line = "name_error", str(exc), _policy_line(exc.__traceback__)
-        except Exception as exc:
-            kind = "runtime_error"
-            message = f"{type(exc).__name__}: {exc}"
-            line = _policy_line(exc.__traceback__)
+        start = Start(
+            code=job.code, apis=job.apis, timeout_s=job.timeout_s, memory_mb=self.policies.memory_mb
+        )
+        reply = self.policies.run(start, api)
         try:
             state = world.world_state()
         except MemoryError:
             state = None
-        return ExecReply(
-            ok=not kind,
-            error_kind=kind,
-            error_message=message[:4000],
-            error_line=line,
-            final_state=state,
-            api_calls=api.calls,
-            said=api.said,
-            printed="".join(printer.parts),
-            sim_time_s=(world.steps - steps0) * 1.0 / 240.0,
-            wall_time_s=time.perf_counter() - t0,
+        return msgspec.structs.replace(
+            reply, final_state=state, sim_time_s=(world.steps - steps0) / 240.0
         )
 
 
 def _limit(memory_mb: int) -> None:
+    # The worker runs no untrusted code; these keep a runaway simulation from taking the host.
     resource.setrlimit(resource.RLIMIT_AS, (memory_mb << 20, memory_mb << 20))
-    resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
-    signal.signal(signal.SIGALRM, _on_alarm)
-    signal.signal(signal.SIGXCPU, _on_xcpu)
-    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write beyond FSIZE fails with EFBIG
-    # Defence in depth: policy code cannot import (the check refuses it and `__import__` is
-    # absent), but make the socket modules unimportable in this process all the same.
-    for mod in ("socket", "_socket", "ssl", "_ssl", "subprocess", "_posixsubprocess"):
-        sys.modules[mod] = None  # type: ignore[assignment]
 
 
 def main() -> None:
-    """Entry point of the sandbox process."""
+    """Entry point of the sim worker process."""
     memory_mb = int(sys.argv[1]) if len(sys.argv) > 1 else 2048
+    unsafe = len(sys.argv) > 2 and sys.argv[2] == "unsafe"
     out = os.fdopen(os.dup(1), "wb", buffering=0)
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     os.dup2(devnull, 2)
-    child = _Child()
-    child.world("observable")  # warm up: the first job should not pay for building a scene
-    _limit(memory_mb)
+    try:
+        worker = _Worker(memory_mb, unsafe)
+        worker.world("observable")  # warm up: the first job should not pay for a scene
+        worker.policies.start()
+        _limit(memory_mb)
+    except Exception as exc:
+        # stderr is /dev/null (pybullet's chatter): the ready line is where the reason goes
+        out.write(json.dumps({"ready": False, "error": f"{type(exc).__name__}: {exc}"}).encode())
+        raise
     encoder = msgspec.json.Encoder()
     decoder = msgspec.json.Decoder(Job)
-    out.write(b'{"ready":true}\n')
+    ready = {"ready": True, "isolation": worker.policies.isolation}
+    ready["refusal"] = worker.policies.refusal
+    out.write(json.dumps(ready).encode() + b"\n")
     for raw in sys.stdin.buffer:
         try:
             job = decoder.decode(raw)
         except msgspec.DecodeError as exc:
             reply: Reply = ErrorReply(kind="protocol", message=str(exc))
         else:
-            try:
-                reply = child.handle(job)
-            except (WallTimeout, CpuLimit):  # a late signal outside the policy code
-                reply = ErrorReply(kind="timeout", message="job ran out of time")
+            reply = worker.handle(job)
         try:
             data = encoder.encode(reply)
         except MemoryError:
             data = encoder.encode(ErrorReply(kind="memory", message="reply too large"))
         out.write(data + b"\n")
+    worker.policies.stop()
 
 
 if __name__ == "__main__":

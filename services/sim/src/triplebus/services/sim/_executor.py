@@ -1,25 +1,28 @@
-"""Sandboxed execution of policy code: static check, pre-flight, and a sandbox process.
+"""Execution of policy code in layers, each of which assumes the one above has fallen.
 
-`Sandbox` owns one child process (`_child.py`) holding the pybullet worlds. Isolation:
-- the static allow-list check (`triplebus.runtime.codecheck`) refuses imports, dunder
-  access, dangerous builtins and members before anything runs;
-- a pre-flight check validates API names, argument counts and literal object names against
-  the scene, so obviously wrong code fails before any motion;
-- the child runs with an empty environment, cwd "/", in a fresh network namespace
-  (`unshare -n`, when the kernel allows it; otherwise socket modules are made unimportable
-  and the check forbids imports anyway), with RLIMIT_AS/FSIZE/CORE and a per-job CPU limit;
-- the parent enforces a hard wall-clock deadline and kills and restarts a child that overruns
-  or dies, so the executor keeps serving.
+1. the static allow-list check (`triplebus.policy.check`) refuses imports, dunder access,
+   attribute stores, dangerous builtins, numpy members and dtypes before anything runs;
+2. a pre-flight check validates API names, argument counts and literal object names against
+   the scene, so obviously wrong code fails before any motion;
+3. the program runs in a policy process of its own, forked fresh for it and holding no
+   simulator: `np` and `math` are facades, and every `pri` call is a message to the sim
+   worker (`_child.py`), which owns pybullet, the world and the outcome;
+4. that process lives in its own namespaces on a read-only view of the filesystem, as an
+   unprivileged user without capabilities, under rlimits and a seccomp filter
+   (`_isolation.py`); where that cannot be set up, programs are refused with the reason;
+5. the parent (`Sandbox`, here) enforces a hard wall-clock deadline on the worker and kills
+   and restarts one that overruns or dies, so the executor keeps serving.
 """
 
 from __future__ import annotations
 
 import ast
 import contextlib
+import json
+import logging
 import os
 import queue
 import select
-import shutil
 import signal
 import subprocess
 import sys
@@ -28,26 +31,26 @@ import time
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from functools import cache
 
 import msgspec
 import numpy as np
 import numpy.typing as npt
-from triplebus.runtime.codecheck import check_api_source, check_code
-from triplebus.schemas import ApiDef, CameraInfo, ObjectObservation, WorldState
-from triplebus.services.sim._apidocs import (
+from triplebus.policy.api import (
     API_DOCS,
     API_PARAMS,
     BUILTIN_API_NAMES,
     DIRECTIONS,
     ENCAPSULATED_API_NAMES,
 )
+from triplebus.policy.check import check_api_source, check_code
+from triplebus.schemas import ApiDef, CameraInfo, ObjectObservation, WorldState
 from triplebus.services.sim._errors import SandboxError, UnknownSceneError
 from triplebus.services.sim._protocol import (
     ErrorReply,
     ExecJob,
     ExecReply,
     Job,
+    NativeJob,
     ObserveJob,
     ObserveReply,
     RenderJob,
@@ -58,7 +61,9 @@ from triplebus.services.sim._protocol import (
 )
 from triplebus.services.sim._scene import SceneSpec, load_scene, scene_names
 
-__all__ = ["Outcome", "Sandbox", "SandboxPool", "network_isolation_available", "preflight"]
+__all__ = ["Outcome", "Sandbox", "SandboxPool", "preflight"]
+
+log = logging.getLogger("triplebus.sim.sandbox")
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,6 +80,8 @@ class Outcome:
     printed: str = ""
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
+    isolation: str = ""
+    """What isolated the program (empty when it never reached a policy process)."""
 
     @classmethod
     def error(cls, kind: str, message: str, line: int | None = None) -> Outcome:
@@ -200,54 +207,51 @@ def preflight(
 # --- the sandbox process -----------------------------------------------------------------
 
 
-@cache
-def network_isolation_available() -> bool:
-    """Whether `unshare -n` works here (needs root or unprivileged user namespaces)."""
-    exe = shutil.which("unshare")
-    if exe is None:
-        return False
-    try:
-        r = subprocess.run([exe, "-n", "true"], capture_output=True, timeout=10, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return False
-    return r.returncode == 0
-
-
 _GRACE_S = 10.0
 _START_TIMEOUT_S = 60.0
 
 
 class Sandbox:
-    """One sandbox process; restarts itself after a crash or a kill. Thread-safe (serial).
+    """One sim worker process and its policy sandbox; restarts itself after a crash or a kill.
+    Thread-safe (serial).
 
     Args:
-        memory_mb: RLIMIT_AS of the child.
-        isolate_network: run the child in a fresh network namespace when possible.
+        memory_mb: RLIMIT_AS of the worker and of each policy process.
+        unsafe_no_isolation: fork policy processes without namespaces, filesystem view or a
+            user change (rlimits and seccomp still apply). For development on hosts that
+            cannot create namespaces; logged loudly, and every outcome says so.
     """
 
-    def __init__(self, *, memory_mb: int = 2048, isolate_network: bool = True) -> None:
+    def __init__(self, *, memory_mb: int = 2048, unsafe_no_isolation: bool = False) -> None:
         self.memory_mb = memory_mb
-        self.isolate_network = isolate_network and network_isolation_available()
+        self.unsafe_no_isolation = unsafe_no_isolation
         self._proc: subprocess.Popen[bytes] | None = None
-        self._buf = b""
+        self._chunks: list[bytes] = []
         self._lock = threading.Lock()
         self._encoder = msgspec.json.Encoder()
         self._decoder = msgspec.json.Decoder(Reply)
         self.restarts = 0
         self._scene = "observable"
+        self.isolation = ""
+        """What isolates each program (set once the worker has started)."""
+        self.refusal = ""
+        """Why programs are refused, when the policy sandbox could not be set up."""
 
     # lifecycle -------------------------------------------------------------------------
 
     def _command(self) -> list[str]:
-        cmd = [sys.executable, "-I", "-m", "triplebus.services.sim._child", str(self.memory_mb)]
-        if self.isolate_network:
-            unshare = shutil.which("unshare")
-            assert unshare is not None
-            cmd = [unshare, "-n", *cmd]
-        return cmd
+        mode = "unsafe" if self.unsafe_no_isolation else "isolated"
+        return [
+            sys.executable,
+            "-I",
+            "-m",
+            "triplebus.services.sim._child",
+            str(self.memory_mb),
+            mode,
+        ]
 
     def start(self) -> None:
-        """Start the child (if not running) and wait until it has built its first scene."""
+        """Start the worker (if not running) and wait until it has built its first scene."""
         if self._proc is not None and self._proc.poll() is None:
             return
         self._proc = subprocess.Popen(
@@ -259,15 +263,21 @@ class Sandbox:
             cwd="/",
             start_new_session=True,  # its own process group: a kill takes any children too
         )
-        self._buf = b""
+        self._chunks = []
         line = self._read_line(time.monotonic() + _START_TIMEOUT_S)
-        if line is None or b"ready" not in line:
+        try:
+            ready = json.loads(line or b"{}")
+        except ValueError:
+            ready = {}
+        if not ready.get("ready"):
             self._kill()
-            raise SandboxError(
-                "the sandbox process did not start (no ready line within "
-                f"{_START_TIMEOUT_S:.0f} s); run `python -m triplebus.services.sim._child` "
-                "by hand to see why"
-            )
+            why = ready.get("error") or f"no ready line within {_START_TIMEOUT_S:.0f} s"
+            raise SandboxError(f"the sim worker did not start: {why}")
+        self.isolation, self.refusal = ready.get("isolation", ""), ready.get("refusal", "")
+        if self.refusal:
+            log.error("policy programs will be refused: %s", self.refusal)
+        elif self.unsafe_no_isolation:
+            log.warning("UNSAFE: policy programs run without OS isolation: %s", self.isolation)
 
     def close(self) -> None:
         """Stop the child."""
@@ -301,10 +311,11 @@ class Sandbox:
     # transport ---------------------------------------------------------------------------
 
     def _read_line(self, deadline: float) -> bytes | None:
+        # Chunks are joined once a newline arrives: linear in the size of the reply.
         proc = self._proc
         assert proc is not None and proc.stdout is not None
         fd = proc.stdout.fileno()
-        while b"\n" not in self._buf:
+        while not self._chunks or b"\n" not in self._chunks[-1]:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
@@ -313,9 +324,11 @@ class Sandbox:
                 continue
             chunk = os.read(fd, 1 << 20)
             if not chunk:
-                return b""  # EOF: the child died
-            self._buf += chunk
-        line, _, self._buf = self._buf.partition(b"\n")
+                return b""  # EOF: the worker died
+            self._chunks.append(chunk)
+        data = b"".join(self._chunks)
+        line, _, rest = data.partition(b"\n")
+        self._chunks = [rest] if rest else []
         return line
 
     def _call(self, job: Job, deadline_s: float) -> Reply:
@@ -404,12 +417,26 @@ class Sandbox:
                 printed=reply.printed,
                 sim_time_s=reply.sim_time_s,
                 wall_time_s=wall,
+                isolation=reply.isolation,
             )
         if isinstance(reply, ErrorReply):
             return Outcome(
                 ok=False, error_kind=reply.kind, error_message=reply.message, wall_time_s=wall
             )
         return Outcome.error("sandbox", f"unexpected reply {type(reply).__name__}")
+
+    def run_native_for_tests(self, code: str, timeout_s: float = 10.0) -> ExecReply:
+        """Test-only: run `code` in a policy process with the interpreter's full builtins.
+
+        No static check, no pre-flight and no facades: the code may import `ctypes` and call
+        any syscall, as a program that escaped the language layer could. What it can still
+        do is what the OS layer allows; the isolation tests use this to show it. No bus
+        message reaches this method (`SimHandler` only calls `execute`).
+        """
+        reply = self._call(NativeJob(code=code, timeout_s=timeout_s), timeout_s + _GRACE_S)
+        if not isinstance(reply, ExecReply):
+            raise _as_error(reply)
+        return reply
 
     def reset(self, scene: str = "observable", layout_seed: int | None = None) -> WorldState:
         """Reset a scene; returns its state."""

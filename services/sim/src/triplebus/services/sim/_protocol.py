@@ -1,4 +1,4 @@
-"""Messages between the executor (parent) and its sandbox process, one JSON line each."""
+"""Messages between the executor (parent) and its sim worker process, one JSON line each."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ __all__ = [
     "ExecJob",
     "ExecReply",
     "Job",
+    "NativeJob",
     "ObserveJob",
     "ObserveReply",
     "RenderJob",
@@ -29,6 +30,13 @@ class ExecJob(msgspec.Struct, frozen=True, tag="exec"):
     timeout_s: float
 
 
+class NativeJob(msgspec.Struct, frozen=True, tag="native"):
+    """Test-only: run Python with full builtins in a policy process (no language layer)."""
+
+    code: str
+    timeout_s: float
+
+
 class ResetJob(msgspec.Struct, frozen=True, tag="reset"):
     scene: str
     layout_seed: int | None
@@ -43,7 +51,7 @@ class RenderJob(msgspec.Struct, frozen=True, tag="render"):
     height: int
 
 
-Job = ExecJob | ResetJob | ObserveJob | RenderJob
+Job = ExecJob | NativeJob | ResetJob | ObserveJob | RenderJob
 
 
 class ExecReply(msgspec.Struct, frozen=True, tag="exec_reply"):
@@ -57,6 +65,8 @@ class ExecReply(msgspec.Struct, frozen=True, tag="exec_reply"):
     printed: str = ""
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
+    isolation: str = ""
+    exit_status: int | None = None
 
 
 class StateReply(msgspec.Struct, frozen=True, tag="state_reply"):

@@ -16,8 +16,8 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as pb
 import pybullet_data
+from triplebus.policy.api import OBJ_POSE_Z_OFFSET
 from triplebus.schemas import CameraInfo, ObjectPose, WorldState
-from triplebus.services.sim._apidocs import OBJ_POSE_Z_OFFSET
 from triplebus.services.sim._errors import UnreachableError
 from triplebus.services.sim._scene import ObjectSpec, SceneSpec
 

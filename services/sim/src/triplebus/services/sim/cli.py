@@ -12,7 +12,10 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from triplebus.services.sim._executor import Outcome
 
 __all__ = ["build_parser", "main", "register", "register_bench"]
 
@@ -26,12 +29,28 @@ def register(subparsers: Any) -> None:
 
 
 def _add_actions(sub: Any) -> None:
-    p = sub.add_parser("exec", help="execute a policy file in the sandboxed simulator")
-    p.add_argument("file", type=Path, help="Python policy code using `pri`, `np`, `math`")
-    p.add_argument("--scene", default="observable", help="observable | partial")
+    p = sub.add_parser(
+        "exec",
+        help="execute policy files one after another in one sandbox, each from a reset scene",
+    )
+    p.add_argument(
+        "files", nargs="+", type=Path, metavar="FILE", help="Python policy code using `pri`, "
+        "`np`, `math`; several run in order on the same sandbox process"
+    )  # fmt: skip
+    p.add_argument(
+        "--scene",
+        default=None,
+        help="observable | partial (default: detected from the object names the files quote; "
+        "observable when they quote none)",
+    )
     p.add_argument("--seed", type=int, default=None, help="randomized layout seed")
-    p.add_argument("--timeout", type=float, default=60.0, help="wall-time budget (s)")
-    p.add_argument("--render", type=Path, default=None, help="write the final view as PNG")
+    p.add_argument("--timeout", type=float, default=60.0, help="wall-time budget (s) per file")
+    p.add_argument(
+        "--render",
+        type=Path,
+        default=None,
+        help="write the final view as PNG (several files: OUT-1.png, OUT-2.png, ...)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_cmd_exec)
 
@@ -39,7 +58,11 @@ def _add_actions(sub: Any) -> None:
     p.add_argument("file", type=Path, help="LDIP task file (JSON), read in place")
     p.add_argument("--out", type=Path, default=None, help="write re-grounded goals here")
     p.add_argument("--workers", type=int, default=2, help="sandbox processes (default 2)")
-    p.add_argument("--scene", default="observable", help="observable | partial")
+    p.add_argument(
+        "--scene",
+        default=None,
+        help="observable | partial (default: detected from the file's object names)",
+    )
     p.add_argument(
         "--chain",
         default="auto",
@@ -123,72 +146,147 @@ def _emit_json(obj: dict[str, Any]) -> None:
 
 def _cmd_exec(args: argparse.Namespace) -> int:
     from triplebus.services.sim._executor import Sandbox
-    from triplebus.services.sim.reground import strip_fence
+    from triplebus.services.sim.reground import detect_scene, strip_fence
 
-    try:
-        code = strip_fence(args.file.read_text(encoding="utf-8"))
-    except OSError as exc:
-        _err(f"[red]cannot read {args.file}: {exc}")
-        return 2
+    codes = []
+    for path in args.files:
+        try:
+            codes.append(strip_fence(path.read_text(encoding="utf-8")))
+        except OSError as exc:
+            _err(f"[red]cannot read {path}: {exc}")
+            return 2
+    scene = args.scene or detect_scene([{"code": c} for c in codes])
+    programs = []
     with Sandbox() as box:
-        out = box.execute(code, scene=args.scene, layout_seed=args.seed, timeout_s=args.timeout)
-        rendered = ""
-        if args.render is not None and out.final_state is not None:
-            from PIL import Image
+        for i, (path, code) in enumerate(zip(args.files, codes, strict=True), start=1):
+            # reset=True (the default): every file starts from the scene's initial state, as
+            # every episode of the service does.
+            t0 = time.perf_counter()
+            out = box.execute(code, scene=scene, layout_seed=args.seed, timeout_s=args.timeout)
+            # Measured here: a program refused by the checks has no wall time of its own.
+            wall = time.perf_counter() - t0
+            render = _render_path(args.render, i, len(codes))
+            if render is not None and out.final_state is not None:
+                from PIL import Image
 
-            rgb, _, _ = box.render()
-            Image.fromarray(rgb).save(args.render)
-            rendered = str(args.render)
+                rgb, _, _ = box.render()
+                Image.fromarray(rgb).save(render)
+            programs.append(_program_report(path, out, wall, box.pid, render))
     result: dict[str, Any] = {
-        "ok": out.ok,
-        "error_kind": out.error_kind,
-        "error_message": out.error_message,
-        "error_line": out.error_line,
-        "final_state": None,
-        "api_calls": out.api_calls,
-        "said": out.said,
-        "printed": out.printed,
-        "sim_time_s": out.sim_time_s,
-        "wall_time_s": out.wall_time_s,
-        "render": rendered,
-        "network_isolated": box.isolate_network,
+        "ok": all(p["ok"] for p in programs),
+        "scene": scene,
+        "layout_seed": args.seed,
+        "programs": programs,
     }
-    if out.final_state is not None:
-        import msgspec
-
-        result["final_state"] = msgspec.to_builtins(out.final_state)
     if args.json:
         _emit_json(result)
     else:
         _print_exec(result)
-    return 0 if out.ok else 1
+    return 0 if result["ok"] else 1
+
+
+def _render_path(render: Path | None, i: int, n: int) -> Path | None:
+    if render is None or n == 1:
+        return render
+    return render.with_name(f"{render.stem}-{i}{render.suffix or '.png'}")
+
+
+def _program_report(
+    path: Path, out: Outcome, wall_s: float, pid: int | None, render: Path | None
+) -> dict[str, Any]:
+    import hashlib
+
+    import msgspec
+
+    state = out.final_state
+    return {
+        "file": str(path),
+        "ok": out.ok,
+        "error_kind": out.error_kind,
+        "error_message": out.error_message,
+        "error_line": out.error_line,
+        "api_calls": len(out.api_calls),
+        "calls": out.api_calls,
+        "said": out.said,
+        "printed": out.printed,
+        "final_state": None if state is None else msgspec.to_builtins(state),
+        # Exact floats: equal digests mean identical final states, so two runs of one program
+        # (or one program after different predecessors) can be compared at a glance.
+        "final_digest": ""
+        if state is None
+        else hashlib.sha256(msgspec.json.encode(state)).hexdigest()[:12],
+        "sim_time_s": out.sim_time_s,
+        "wall_time_s": wall_s,
+        "worker_pid": pid,
+        "render": "" if render is None or state is None else str(render),
+    }
+
+
+_STATE_COLUMNS = 4  # final-state columns that fit a terminal side by side
 
 
 def _print_exec(r: dict[str, Any]) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     con = Console()
-    if r["ok"]:
-        con.print(f"[green]ok[/] in {r['wall_time_s']:.2f} s wall, {r['sim_time_s']:.2f} s sim")
-    else:
-        where = f" (line {r['error_line']})" if r["error_line"] else ""
-        con.print(f"[red]{r['error_kind']}{where}[/]: {r['error_message']}")
-    if r["said"]:
-        con.print("said: " + " | ".join(r["said"]))
-    if r["printed"]:
-        con.print("printed:\n" + r["printed"].rstrip())
-    state = r["final_state"]
-    if state:
-        t = Table(title=f"final state (gripper {state['gripper_state']})")
-        for col in ("object", "x", "y", "z"):
-            t.add_column(col)
-        t.add_row("flange (base)", *(f"{v:.4f}" for v in state["gripper_pos"]))
-        for name, pose in state["objects"].items():
-            t.add_row(name, *(f"{v:.4f}" for v in pose["position"]))
-        con.print(t)
-    if r["render"]:
-        con.print(f"rendered to {r['render']}")
+    programs = r["programs"]
+    pids = {p["worker_pid"] for p in programs}
+    where = f"one sandbox (pid {next(iter(pids))})" if len(pids) == 1 else "one sandbox, restarted"
+    t = Table(title=f"{len(programs)} program(s) on {where}, each from a reset {r['scene']} "
+              "scene")  # fmt: skip
+    t.add_column("#", justify="right")
+    t.add_column("file", overflow="fold")
+    t.add_column("result", no_wrap=True)
+    t.add_column("line", justify="right")
+    for col in ("calls", "wall s", "sim s"):
+        t.add_column(col, justify="right")
+    t.add_column("final state", no_wrap=True, min_width=len(programs[0]["final_digest"]) or 12)
+    if len(pids) > 1:
+        t.add_column("pid", justify="right")
+    for i, p in enumerate(programs, start=1):
+        result = "[green]ok[/]" if p["ok"] else f"[red]{p['error_kind']}[/]"
+        line = str(p["error_line"]) if p["error_line"] else ""
+        wall, sim = f"{p['wall_time_s']:.2f}", f"{p['sim_time_s']:.2f}"
+        row = [str(i), escape(p["file"]), result, line, str(p["api_calls"]), wall, sim,
+               p["final_digest"] or "-"]  # fmt: skip
+        t.add_row(*row, *([str(p["worker_pid"])] if len(pids) > 1 else []))
+    con.print(t)
+    for i, p in enumerate(programs, start=1):
+        # Paths, messages and output are the programs' text, not markup.
+        tag = f"[bold]{i}[/] {escape(p['file'])}"
+        if not p["ok"]:
+            con.print(f"{tag}: [red]{p['error_kind']}[/]: {escape(p['error_message'])}")
+        if p["said"]:
+            con.print(f"{tag} said: " + escape(" | ".join(p["said"])))
+        if p["printed"]:
+            con.print(f"{tag} printed:\n" + escape(p["printed"].rstrip()))
+        if p["render"]:
+            con.print(f"{tag} rendered to {escape(p['render'])}")
+    states = [(i, p["final_state"]) for i, p in enumerate(programs, start=1) if p["final_state"]]
+    if 0 < len(states) <= _STATE_COLUMNS:
+        con.print(_state_table(states))
+    elif states:
+        con.print(f"final positions of more than {_STATE_COLUMNS} programs: see --json")
+
+
+def _state_table(states: list[tuple[int, dict[str, Any]]]) -> Any:
+    from rich.table import Table
+
+    t = Table(title="final state, x y z (m); flange in the robot base frame")
+    t.add_column("object")
+    for i, _ in states:
+        t.add_column(f"#{i}", justify="right")
+
+    def xyz(v: Sequence[float]) -> str:
+        return ", ".join(f"{c:.4f}" for c in v)
+
+    t.add_row("gripper", *(s["gripper_state"] for _, s in states))
+    t.add_row("flange (base)", *(xyz(s["gripper_pos"]) for _, s in states))
+    for name in states[0][1]["objects"]:
+        t.add_row(name, *(xyz(s["objects"][name]["position"]) for _, s in states))
+    return t
 
 
 # --- sim reground ----------------------------------------------------------------------------
@@ -205,26 +303,38 @@ def _chain(arg: str, n_tasks: int, scene: str) -> list[int]:
 
 
 def _cmd_reground(args: argparse.Namespace) -> int:
-    from triplebus.services.sim.reground import load_ldip, reground
+    from triplebus.services.sim._errors import SimError
+    from triplebus.services.sim.reground import detect_scene, reground
 
     try:
-        n = len(load_ldip(args.file))
-    except (OSError, ValueError, KeyError) as exc:
+        raw = json.loads(args.file.read_text(encoding="utf-8"))
+        if not isinstance(raw, list):
+            raise ValueError(f"expected a JSON list of tasks, got {type(raw).__name__}")
+        scene = args.scene or detect_scene(raw)  # a goal_pos is JSON in a string
+    except (OSError, ValueError) as exc:
         _err(f"[red]cannot read task file {args.file}: {exc}")
         return 2
-    chain = _chain(args.chain, n, args.scene)
-    with _progress(n, "re-grounding") as progress:
-        task = progress.add_task("tasks", total=n)
-        report = reground(
-            args.file,
-            scene=args.scene,
-            workers=args.workers,
-            chain=chain,
-            on_done=lambda run: progress.advance(task),
-        )
+    n = len(raw)
+    chain = _chain(args.chain, n, scene)
+    try:
+        with _progress(n, f"re-grounding ({scene})") as progress:
+            task = progress.add_task("tasks", total=n)
+            report = reground(
+                args.file,
+                scene=scene,
+                workers=args.workers,
+                chain=chain,
+                on_done=lambda run: progress.advance(task),
+            )
+    except (SimError, ValueError, KeyError) as exc:
+        from rich.markup import escape
+
+        _err(f"[red]cannot re-ground:[/] {escape(str(exc))}")
+        return 2
     if args.out is not None:
         report.write_goals(args.out)
     figures = report.as_dict()
+    figures["scene_detected"] = args.scene is None
     figures["out"] = str(args.out) if args.out else ""
     if args.json:
         _emit_json(figures)
@@ -239,7 +349,8 @@ def _print_reground(f: dict[str, Any]) -> None:
 
     con = Console()
     con.print(
-        f"executed {f['executed']}/{f['tasks']} ({100 * f['execute_rate']:.1f} %) with "
+        f"executed {f['executed']}/{f['tasks']} ({100 * f['execute_rate']:.1f} %) on the "
+        f"{f['scene']} scene ({'detected' if f['scene_detected'] else 'given'}) with "
         f"{f['workers']} workers in {f['wall_time_s']:.1f} s"
     )
     for fail in f["failures"]:

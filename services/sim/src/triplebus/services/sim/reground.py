@@ -8,9 +8,11 @@ how close its goals are to the published ones under the published metric ("fidel
 from __future__ import annotations
 
 import json
+import re
 import statistics
 import time
-from collections.abc import Callable, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,8 +20,9 @@ from typing import Any
 
 from triplebus.runtime.scoring import goal_from_state, is_success, state_error
 from triplebus.schemas import Goal, WorldState
+from triplebus.services.sim._errors import SimError
 from triplebus.services.sim._executor import Outcome, Sandbox, SandboxPool
-from triplebus.services.sim._scene import SceneSpec, load_scene
+from triplebus.services.sim._scene import SceneSpec, load_scene, scene_names
 from triplebus.services.sim.families import FAMILIES, classify_family
 from triplebus.services.sim.scoring import parse_goal
 
@@ -28,6 +31,7 @@ __all__ = [
     "LdipTask",
     "RegroundReport",
     "TaskRun",
+    "detect_scene",
     "goal_to_ldip",
     "load_ldip",
     "reground",
@@ -49,6 +53,57 @@ def strip_fence(code: str) -> str:
     return text.strip("\n") + "\n"
 
 
+# A quoted identifier in policy code: where object names appear (`pri.grab('block1')`).
+_QUOTED = re.compile(r"""['"]([A-Za-z_][A-Za-z0-9_]*)['"]""")
+
+
+def _owners(names: Callable[[SceneSpec], Iterable[str]]) -> dict[str, str]:
+    """Token -> the one scene that has it (tokens shared by scenes, like the mugs, tell nothing)."""
+    seen: dict[str, set[str]] = {}
+    for scene in scene_names():
+        for token in names(load_scene(scene)):
+            seen.setdefault(token, set()).add(scene)
+    return {token: next(iter(s)) for token, s in seen.items() if len(s) == 1}
+
+
+def _vote(tokens: Iterable[str], owners: Mapping[str, str]) -> str | None:
+    counts = Counter(owners[t] for t in tokens if t in owners).most_common(2)
+    if not counts or (len(counts) == 2 and counts[0][1] == counts[1][1]):
+        return None
+    return counts[0][0]
+
+
+def detect_scene(raw: Sequence[Mapping[str, Any]]) -> str:
+    """The scene an LDIP task list was written for, from its own object names.
+
+    The first task that tells decides: its `scene` field, else the object keys of its
+    `goal_pos` (`block1_goal` belongs to `partial`, `red_goal` to `observable`), else the object
+    names quoted in its code. Names every scene has (the mugs) tell nothing; a list that names
+    no scene's own objects is `observable`.
+
+    Args:
+        raw: the tasks as read from the JSON file (dicts with `goal_pos`, `code`, ...).
+
+    Returns:
+        A scene name `load_scene` accepts.
+    """
+    known = set(scene_names())
+    goal_owner = _owners(lambda spec: (o.goal_key for o in spec.objects if o.goal_key))
+    name_owner = _owners(lambda spec: spec.all_names())
+    for t in raw:
+        scene = t.get("scene")
+        if isinstance(scene, str) and scene in known:
+            return scene
+        gp = t.get("goal_pos")
+        keys = json.loads(gp) if isinstance(gp, str) and gp else gp
+        if isinstance(keys, Mapping) and (hit := _vote(keys, goal_owner)) is not None:
+            return hit
+        code = t.get("code")
+        if isinstance(code, str) and (hit := _vote(_QUOTED.findall(code), name_owner)):
+            return hit
+    return "observable"
+
+
 @dataclass(frozen=True, slots=True)
 class LdipTask:
     """One task of an LDIP file."""
@@ -63,11 +118,16 @@ class LdipTask:
     layout_seed: int | None = None
 
 
-def load_ldip(path: str | Path, scene: SceneSpec | None = None) -> list[LdipTask]:
-    """Read an LDIP task file in place (JSON list of instruction / code / goal_pos)."""
+def _read_raw(path: str | Path) -> list[dict[str, Any]]:
     raw = json.loads(Path(path).read_text(encoding="utf-8"))
     if not isinstance(raw, list):
         raise ValueError(f"{path}: expected a JSON list of tasks, got {type(raw).__name__}")
+    return raw
+
+
+def load_ldip(path: str | Path, scene: SceneSpec | None = None) -> list[LdipTask]:
+    """Read an LDIP task file in place (JSON list of instruction / code / goal_pos)."""
+    raw = _read_raw(path)
     tasks = []
     for i, t in enumerate(raw):
         goal = parse_goal(t["goal_pos"], scene) if t.get("goal_pos") else None
@@ -207,10 +267,23 @@ def _score(state: WorldState | None, goal: Goal | None) -> tuple[float | None, f
     return state_error(ours, goal, norm="l1"), state_error(ours, goal, norm="l2")
 
 
+def _check_goals(path: str | Path, tasks: Sequence[LdipTask], spec: SceneSpec) -> None:
+    for t in tasks:
+        missing = sorted(set(t.goal.objects) - set(spec.names)) if t.goal is not None else []
+        if missing:
+            detected = detect_scene(_read_raw(path))
+            raise SimError(
+                f"{path}: task {t.index}'s goal scores {', '.join(missing)}, which the "
+                f"{spec.name!r} scene does not have (it has {', '.join(spec.names)}). Leave "
+                f"the scene out (no --scene) to use the one detected from the file's object "
+                f"names ({detected!r}), or name the scene the file was written for."
+            )
+
+
 def reground(
     path: str | Path,
     *,
-    scene: str = "observable",
+    scene: str | None = None,
     workers: int = 2,
     chain: Sequence[int] = (),
     timeout_s: float = 60.0,
@@ -221,16 +294,21 @@ def reground(
 
     Args:
         path: the task file, read in place.
-        scene: scene the codes run in.
+        scene: scene the codes run in; default `detect_scene` of the file.
         workers: sandbox processes in parallel (ignored when `pool` is given).
         chain: task indices also run right after their predecessor without a reset (their
             published goal depends on the previous arm pose); reported as `chained_l1`.
         timeout_s: per-task budget.
         pool: an already started pool to use.
         on_done: called after each task (progress display).
+
+    Raises:
+        SimError: a published goal scores an object the scene does not have.
     """
-    spec = load_scene(scene)
+    name = detect_scene(_read_raw(path)) if scene is None else scene
+    spec = load_scene(name)
     tasks = load_ldip(path, spec)
+    _check_goals(path, tasks, spec)
     own = pool is None
     box_pool = SandboxPool(workers) if pool is None else pool
     t0 = time.perf_counter()
@@ -241,11 +319,11 @@ def reground(
         def run(task: LdipTask) -> TaskRun:
             with box_pool.acquire() as box:
                 outcome = box.execute(
-                    task.code, scene=scene, layout_seed=task.layout_seed, timeout_s=timeout_s
+                    task.code, scene=name, layout_seed=task.layout_seed, timeout_s=timeout_s
                 )
                 chained = None
                 if task.index in chain and task.index > 0:
-                    chained = _run_chained(box, tasks[task.index - 1], task, scene, timeout_s)
+                    chained = _run_chained(box, tasks[task.index - 1], task, name, timeout_s)
             l1, l2 = _score(outcome.final_state, task.goal)
             result = TaskRun(task, outcome, l1, l2, chained)
             if on_done is not None:
@@ -259,7 +337,7 @@ def reground(
             box_pool.close()
     return RegroundReport(
         path=str(path),
-        scene=scene,
+        scene=name,
         workers=len(box_pool.sandboxes),
         runs=runs,
         wall_time_s=time.perf_counter() - t0,
@@ -270,7 +348,7 @@ def reground(
 def _run_chained(
     box: Sandbox, prev: LdipTask, task: LdipTask, scene: str, timeout_s: float
 ) -> float | None:
-    first = box.execute(prev.code, scene=scene, timeout_s=timeout_s)
+    first = box.execute(prev.code, scene=scene, layout_seed=prev.layout_seed, timeout_s=timeout_s)
     if not first.ok:
         return None
     second = box.execute(task.code, scene=scene, reset=False, timeout_s=timeout_s)

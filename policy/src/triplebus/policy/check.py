@@ -28,6 +28,15 @@ import ast
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from triplebus.policy.names import (
+    ALLOWED_MODULE_IMPORTS,
+    MATH_MEMBERS,
+    NUMPY_DTYPES,
+    NUMPY_MEMBERS,
+    NUMPY_SUBMODULE_MEMBERS,
+    SAFE_BUILTIN_NAMES,
+    SAFE_EXCEPTION_NAMES,
+)
 from triplebus.runtime.errors import TriplebusError
 
 __all__ = [
@@ -42,63 +51,6 @@ __all__ = [
     "strip_allowed_imports",
 ]
 
-SAFE_EXCEPTION_NAMES: frozenset[str] = frozenset(
-    {
-        "Exception", "ValueError", "TypeError", "KeyError", "IndexError", "RuntimeError",
-        "ZeroDivisionError", "ArithmeticError", "LookupError", "AssertionError",
-        "NotImplementedError", "StopIteration",
-    }
-)  # fmt: skip
-"""Exceptions policy code may raise or catch (never BaseException: the sandbox's limits are
-BaseExceptions precisely so that policy code cannot swallow them)."""
-
-SAFE_BUILTIN_NAMES: frozenset[str] = frozenset(
-    {
-        "abs", "all", "any", "bool", "dict", "divmod", "enumerate", "filter", "float",
-        "int", "isinstance", "len", "list", "map", "max", "min", "pow", "print", "range",
-        "reversed", "round", "set", "sorted", "str", "sum", "tuple", "zip", "True", "False",
-        "None", "frozenset", "chr", "ord", "hash", "iter", "next", "repr", "slice",
-        "complex", "format",
-    }
-) | SAFE_EXCEPTION_NAMES  # fmt: skip
-"""Builtins a policy may use; the executor provides exactly these (and nothing else)."""
-
-ALLOWED_MODULE_IMPORTS: dict[str, str] = {"numpy": "np", "math": "math"}
-"""Imports accepted as no-ops: module -> the name it must be bound to (already provided)."""
-
-_NUMPY_MEMBERS: frozenset[str] = frozenset(
-    {
-        "array", "asarray", "zeros", "ones", "full", "zeros_like", "ones_like", "full_like",
-        "empty", "empty_like", "eye", "identity", "arange", "linspace", "concatenate",
-        "stack", "vstack", "hstack", "column_stack", "append", "copy", "where", "clip",
-        "abs", "absolute", "sqrt", "square", "power", "exp", "log", "log10", "log2", "sin",
-        "cos", "tan", "arcsin", "arccos", "arctan", "arctan2", "hypot", "degrees",
-        "radians", "deg2rad", "rad2deg", "pi", "e", "inf", "nan", "sign", "floor", "ceil",
-        "round", "around", "rint", "trunc", "mean", "median", "sum", "prod", "cumsum",
-        "min", "max", "amin", "amax", "minimum", "maximum", "argmin", "argmax", "argsort",
-        "sort", "dot", "cross", "inner", "outer", "matmul", "add", "subtract", "multiply",
-        "divide", "true_divide", "negative", "mod", "fmod", "isclose", "allclose",
-        "array_equal", "isnan", "isfinite", "all", "any", "reshape", "ravel", "transpose",
-        "squeeze", "expand_dims", "flip", "roll", "tile", "repeat", "unique", "diff",
-        "std", "var", "float64", "float32", "int64", "int32", "ndarray", "count_nonzero",
-        "nonzero", "interp", "atleast_1d",
-    }
-)  # fmt: skip
-_NUMPY_SUBMODULE_MEMBERS: dict[str, frozenset[str]] = {
-    "linalg": frozenset({"norm", "inv", "det", "solve", "pinv", "eig", "svd"}),
-    "random": frozenset(
-        {"rand", "randn", "uniform", "normal", "randint", "choice", "seed", "random"}
-    ),
-}
-_MATH_MEMBERS: frozenset[str] = frozenset(
-    {
-        "pi", "e", "tau", "inf", "nan", "sqrt", "sin", "cos", "tan", "asin", "acos",
-        "atan", "atan2", "hypot", "degrees", "radians", "floor", "ceil", "fabs", "exp",
-        "log", "log10", "log2", "pow", "isclose", "copysign", "fmod", "trunc", "dist",
-        "isfinite", "isnan", "prod", "fsum",
-    }
-)  # fmt: skip
-
 # Attribute names refused on *any* object (values, arrays, lists, strings): these reach files,
 # raw memory, or attribute traversal through format strings.
 _FORBIDDEN_ATTRIBUTES: frozenset[str] = frozenset(
@@ -107,7 +59,8 @@ _FORBIDDEN_ATTRIBUTES: frozenset[str] = frozenset(
         "save", "savez", "fromfile", "memmap", "lib", "ctypeslib", "f2py", "distutils",
         "testing", "os", "sys", "gi_frame", "gi_code", "f_globals", "f_locals", "f_back",
         "tb_frame", "cr_frame", "mro", "func_globals", "system", "popen", "open",
-        "setflags", "getfield", "setfield", "view", "data", "base",
+        "setflags", "getfield", "setfield", "view", "data", "base", "resize", "flags",
+        "frombuffer", "fromstring", "from_dlpack", "itemset", "newbyteorder",
     }
 )  # fmt: skip
 # Bare names refused even if a namespace happened to provide them.
@@ -121,6 +74,23 @@ _FORBIDDEN_NAMES: frozenset[str] = frozenset(
         "credits", "copyright",
     }
 )  # fmt: skip
+
+# Keywords of numpy constructors that reinterpret raw memory.
+_FORBIDDEN_KEYWORDS: frozenset[str] = frozenset({"buffer", "strides", "offset"})
+
+
+def _is_plain_dtype(node: ast.expr) -> bool:
+    if isinstance(node, ast.Name):
+        return node.id in NUMPY_DTYPES
+    if isinstance(node, ast.Constant):
+        return isinstance(node.value, str) and node.value in NUMPY_DTYPES
+    return (
+        isinstance(node, ast.Attribute)
+        and isinstance(node.value, ast.Name)
+        and node.value.id == "np"
+        and node.attr in NUMPY_DTYPES
+    )
+
 
 _ALLOWED_NODES: tuple[type[ast.AST], ...] = (
     ast.Module, ast.Expr, ast.Assign, ast.AugAssign, ast.AnnAssign, ast.For, ast.While,
@@ -278,6 +248,11 @@ class _Checker(ast.NodeVisitor):
 
     def visit_Attribute(self, node: ast.Attribute) -> None:
         attr = node.attr
+        if isinstance(node.ctx, ast.Store | ast.Del):
+            # Programs have no objects of their own (no classes), so an attribute store could
+            # only change a module, `pri`, `print` or a numpy array's internals.
+            self._bad(node, f"assigning or deleting attributes is not allowed: .{attr}")
+            return
         if attr.startswith("_"):
             self._bad(node, f"attributes starting with an underscore are not allowed: {attr!r}")
             return
@@ -292,30 +267,61 @@ class _Checker(ast.NodeVisitor):
                     )
                 return
             if base.id == "np":
-                if attr in _NUMPY_SUBMODULE_MEMBERS:
+                if attr in NUMPY_SUBMODULE_MEMBERS:
                     # a submodule is only usable as `np.linalg.<member>`, never as a value
                     if not self._parent_is_attribute(node):
                         self._bad(node, f"np.{attr} may only be used as np.{attr}.<function>")
-                elif attr not in _NUMPY_MEMBERS:
+                elif attr not in NUMPY_MEMBERS:
                     self._bad(node, f"np.{attr} is not available in policy code")
                 return
             if base.id == "math":
-                if attr not in _MATH_MEMBERS:
+                if attr not in MATH_MEMBERS:
                     self._bad(node, f"math.{attr} is not available in policy code")
                 return
         if (
             isinstance(base, ast.Attribute)
             and isinstance(base.value, ast.Name)
             and base.value.id == "np"
-            and base.attr in _NUMPY_SUBMODULE_MEMBERS
+            and base.attr in NUMPY_SUBMODULE_MEMBERS
         ):
-            if attr not in _NUMPY_SUBMODULE_MEMBERS[base.attr]:
+            if attr not in NUMPY_SUBMODULE_MEMBERS[base.attr]:
                 self._bad(node, f"np.{base.attr}.{attr} is not available in policy code")
             return
         if attr in _FORBIDDEN_ATTRIBUTES:
             self._bad(node, f"the attribute .{attr} is not available in policy code")
             return
         self.visit(base)
+
+    def visit_Subscript(self, node: ast.Subscript) -> None:
+        key = node.slice
+        if isinstance(key, ast.Constant) and isinstance(key.value, str) and key.value[:1] == "_":
+            self._bad(
+                node, f"subscripts naming private or dunder keys are not allowed: {key.value!r}"
+            )
+            return
+        self.generic_visit(node)
+
+    def visit_Call(self, node: ast.Call) -> None:
+        func = node.func
+        if (
+            isinstance(func, ast.Attribute)
+            and isinstance(func.value, ast.Name)
+            and func.value.id == "np"
+            and func.attr == "ndarray"
+        ):
+            self._bad(node, "np.ndarray(...) cannot be called; build arrays with np.array")
+        if (
+            isinstance(func, ast.Attribute)
+            and func.attr == "astype"
+            and (len(node.args) != 1 or node.keywords or not _is_plain_dtype(node.args[0]))
+        ):
+            self._bad(node, ".astype takes one numeric dtype, e.g. .astype(float)")
+        for kw in node.keywords:
+            if kw.arg == "dtype" and not _is_plain_dtype(kw.value):
+                self._bad(kw.value, "dtype= must name a numeric dtype, e.g. dtype=float")
+            elif kw.arg in _FORBIDDEN_KEYWORDS:
+                self._bad(kw.value, f"the argument {kw.arg}= is not available in policy code")
+        self.generic_visit(node)
 
     def visit_Constant(self, node: ast.Constant) -> None:
         if isinstance(node.value, bytes):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import ast
 
 import pytest
-from triplebus.runtime.codecheck import (
+from triplebus.policy.check import (
     CodeCheckError,
     assert_safe,
     check_api_source,

@@ -1,15 +1,22 @@
-"""Names, signatures and docs of the built-in robot API (no pybullet import here).
+"""The built-in robot API as data: names, signatures, docs, parameters and return kinds.
 
-The executor's pre-flight check and the prompts need these without loading the simulator.
+Everything that needs the `pri` contract reads it here: the static check and the pre-flight,
+the prompts, the simulator that implements it and the isolated policy process that forwards
+each call to the simulator. Only the standard library is imported (the policy process loads
+this module inside its sandbox).
 """
 
 from __future__ import annotations
 
-from triplebus.schemas import ApiDef
+from typing import TYPE_CHECKING, Literal
+
+if TYPE_CHECKING:
+    from triplebus.schemas import ApiDef
 
 __all__ = [
     "API_DOCS",
     "API_PARAMS",
+    "API_RETURNS",
     "BUILTIN_API_NAMES",
     "DIRECTIONS",
     "ENCAPSULATED_API_NAMES",
@@ -76,8 +83,21 @@ API_PARAMS: dict[str, tuple[str, ...]] = {
 """Parameter names of every built-in API (all required, positional or keyword)."""
 
 
+Returns = Literal["none", "pose", "float"]
+
+API_RETURNS: dict[str, Returns] = {name: "none" for name in API_DOCS} | {
+    "get_current_pose": "pose",
+    "get_obj_pose": "pose",
+    "get_obj_mass": "float",
+}
+"""What each built-in API returns: nothing, a (position, quaternion) pair of float arrays, or a
+float. The policy process rebuilds numpy values from the robot's reply with it."""
+
+
 def builtin_api_defs() -> list[ApiDef]:
     """The built-in robot APIs as `ApiDef`s (for prompts and the library)."""
+    from triplebus.schemas import ApiDef
+
     return [
         ApiDef(name=name, signature=sig, doc=doc, builtin=True)
         for name, (sig, doc) in API_DOCS.items()
