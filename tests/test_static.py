@@ -11,7 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = [
-    "triplebus.schemas", "triplebus.runtime", "triplebus.agents.simplifier",
+    "triplebus.schemas", "triplebus.runtime", "triplebus.policy", "triplebus.agents.simplifier",
     "triplebus.agents.solver", "triplebus.agents.summarizer", "triplebus.agents.supervisor",
     "triplebus.services.sim", "triplebus.services.perception", "triplebus.services.library",
     "triplebus.services.recorder", "triplebus.bench", "triplebus.cli",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import builtins
 import functools
 import math
+import sys
 import types
 from collections.abc import Callable
 from typing import Any
@@ -134,8 +135,26 @@ class Printer:
         return "".join(self._parts)
 
 
+def _loaded_numpy_module(
+    name: str, globals: Any = None, locals: Any = None, fromlist: Any = (), level: int = 0
+) -> Any:
+    """`__import__` for numpy's C code only: it returns numpy modules already loaded.
+
+    numpy's C functions import helpers lazily (`ndarray.sum` fetches `numpy._core._methods`),
+    and CPython looks `__import__` up in the builtins of the frame that is running: the
+    program's. Without one those calls fail with KeyError; with the real one a program could
+    import anything. This one loads nothing and knows only numpy. Program code cannot name
+    it (the static check refuses dunder names and `import`).
+    """
+    top = name.partition(".")[0]
+    if level != 0 or top != "numpy" or name not in sys.modules:
+        raise ImportError(f"import of {name!r} is not available in policy code")
+    return sys.modules[name] if fromlist else sys.modules[top]
+
+
 def safe_builtins(printer: Printer) -> dict[str, Any]:
     """Exactly the builtins a policy may use, with `print` bound to `printer`."""
     out = {n: getattr(builtins, n) for n in SAFE_BUILTIN_NAMES if n != "print"}
     out["print"] = printer.print
+    out["__import__"] = _loaded_numpy_module
     return out

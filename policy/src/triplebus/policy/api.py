@@ -85,11 +85,12 @@ API_PARAMS: dict[str, tuple[str, ...]] = {
 
 Returns = Literal["none", "pose", "float"]
 
-API_RETURNS: dict[str, Returns] = {name: "none" for name in API_DOCS} | {
+_NOT_NONE: dict[str, Returns] = {
     "get_current_pose": "pose",
     "get_obj_pose": "pose",
     "get_obj_mass": "float",
 }
+API_RETURNS: dict[str, Returns] = {name: _NOT_NONE.get(name, "none") for name in API_DOCS}
 """What each built-in API returns: nothing, a (position, quaternion) pair of float arrays, or a
 float. The policy process rebuilds numpy values from the robot's reply with it."""
 

@@ -27,8 +27,9 @@ DENIED_SYSCALLS: tuple[str, ...] = (
     "setns", "unshare", "mount", "umount2", "pivot_root", "chroot", "move_mount",
     "open_tree", "fsopen", "fsmount", "fsconfig", "fspick", "mount_setattr",
     "open_by_handle_at", "name_to_handle_at",
-    # limits and identity stay as set before the filter was loaded
-    "setrlimit", "prlimit64", "setuid", "setgid", "setreuid", "setregid", "setresuid",
+    # limits and identity stay as set before the filter was loaded (prlimit64 only when it
+    # sets a limit: glibc's getrlimit is prlimit64 with no new limit, see seccomp_filter)
+    "setrlimit", "setuid", "setgid", "setreuid", "setregid", "setresuid",
     "setresgid", "setgroups", "setfsuid", "setfsgid", "capset", "personality",
     # kernel surfaces a policy has no use for
     "bpf", "perf_event_open", "userfaultfd", "io_uring_setup", "io_uring_enter",
@@ -39,7 +40,8 @@ DENIED_SYSCALLS: tuple[str, ...] = (
     "clock_settime", "clock_adjtime", "adjtimex", "vhangup", "lookup_dcookie",
     "fanotify_init", "move_pages", "migrate_pages",
 )  # fmt: skip
-"""Refused with EPERM once a policy process has loaded its filter (all other calls pass)."""
+"""Refused with EPERM once a policy process has loaded its filter, as is `prlimit64` when it
+would set a limit; all other calls pass."""
 
 
 def seccomp_filter(libs: dict[str, str]) -> Any:
@@ -63,4 +65,6 @@ def seccomp_filter(libs: dict[str, str]) -> Any:
             # any other failure is a filter we cannot vouch for.
             if pyseccomp.resolve_syscall(pyseccomp.Arch.NATIVE, name) >= 0:
                 raise RuntimeError(f"cannot deny {name}: {exc}") from exc
+    # prlimit64(pid, resource, new_limit, old_limit): refused when new_limit is not NULL.
+    flt.add_rule(deny, "prlimit64", pyseccomp.Arg(2, pyseccomp.NE, 0))
     return flt

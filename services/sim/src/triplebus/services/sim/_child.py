@@ -114,6 +114,7 @@ class PolicyRunner:
         self._proc: subprocess.Popen[bytes] | None = None
         self._ctrl: socket.socket | None = None
         self._stderr = b""
+        self._drainer: threading.Thread | None = None
         self._encode = msgspec.json.Encoder(enc_hook=_plain).encode
         self._decode = msgspec.json.Decoder(FromPolicy).decode
 
@@ -145,18 +146,16 @@ class PolicyRunner:
         )
         theirs.close()
         assert proc.stderr is not None
-        threading.Thread(target=self._drain, args=(proc.stderr,), daemon=True).start()
+        self._drainer = threading.Thread(target=self._drain, args=(proc.stderr,), daemon=True)
+        self._drainer.start()
         ours.settimeout(_ZYGOTE_START_S)
         try:
             ready = json.loads(ours.recv(4096) or b"{}")
         except (OSError, ValueError):
             ready = {}
         if not ready.get("ready"):
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+            self._reap(proc)
             ours.close()
-            time.sleep(0.05)  # let the drain thread take the last of stderr
             why = self._stderr.decode(errors="replace").strip().splitlines()[-3:]
             self.refusal = (
                 "the sandbox for policy processes did not start "
@@ -172,15 +171,24 @@ class PolicyRunner:
         for chunk in iter(lambda: stream.read1(4096), b""):
             self._stderr = (self._stderr + chunk)[-8192:]
 
+    def _reap(self, proc: subprocess.Popen[bytes]) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        if self._drainer is not None:
+            self._drainer.join(timeout=5.0)  # it ends at EOF, which the kill brings
+            self._drainer = None
+        if proc.stderr is not None:
+            proc.stderr.close()
+
     def stop(self) -> None:
+        """Stop the zygote (and any policy process: they share its PID namespace)."""
         proc, self._proc = self._proc, None
         if self._ctrl is not None:
             self._ctrl.close()
             self._ctrl = None
         if proc is not None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+            self._reap(proc)
 
     def _control(self, op: str, fds: list[int] | None = None) -> dict[str, Any]:
         assert self._ctrl is not None

@@ -60,6 +60,16 @@ def _module_path(name: str) -> Path:
     return file.parent if file.name == "__init__.py" else file
 
 
+def _mapped_files() -> list[str]:
+    """Files mapped into this process (its interpreter and the shared libraries it loaded)."""
+    files: list[str] = []
+    for line in Path("/proc/self/maps").read_text().splitlines():
+        fields = line.split(maxsplit=5)
+        if len(fields) == 6 and fields[5].startswith("/") and fields[5] not in files:
+            files.append(fields[5])
+    return files
+
+
 def _library(name: str) -> str:
     # A path the zygote can hand to ctypes: it cannot search (the view has no ldconfig).
     found = ctypes.util.find_library(name)
@@ -67,8 +77,7 @@ def _library(name: str) -> str:
         raise FileNotFoundError(f"lib{name} is not installed")
     if os.path.isabs(found):
         return found
-    for line in Path("/proc/self/maps").read_text().splitlines():
-        path = line.split()[-1] if "/" in line else ""
+    for path in _mapped_files():
         if Path(path).name == found:
             return path
     for d in _library_dirs():
@@ -80,8 +89,7 @@ def _library(name: str) -> str:
 def _library_dirs() -> list[str]:
     # The directories of the C library and the dynamic loader this interpreter runs on.
     dirs: list[str] = []
-    for line in Path("/proc/self/maps").read_text().splitlines():
-        path = line.split()[-1] if "/" in line else ""
+    for path in _mapped_files():
         name = Path(path).name
         if name.startswith(("libc.so", "libc-", "ld-linux", "ld-musl")):
             d = str(Path(path).parent)
@@ -95,10 +103,7 @@ def _python_parts() -> tuple[str, list[str], list[str]]:
     exe = os.path.realpath(sys.executable)
     stdlib = str(Path(os.__file__).parent)
     binds = [exe, stdlib]
-    for line in Path("/proc/self/maps").read_text().splitlines():
-        path = line.split()[-1] if "/" in line else ""
-        if Path(path).name.startswith("libpython") and path not in binds:
-            binds.append(path)
+    binds += [f for f in _mapped_files() if Path(f).name.startswith("libpython")]
     path = [stdlib, str(Path(stdlib) / "lib-dynload")]
     for module in ("numpy", "msgspec", "pyseccomp", "triplebus.policy"):
         where = _module_path(module)
@@ -211,7 +216,7 @@ def zygote_command(
     if not as_root:
         namespaces += ["--user", "--map-root-user"]
     argv = [unshare, *namespaces, "--", "/bin/sh", "-c", "\n".join(script)]
-    filtered = f"seccomp ({len(DENIED_SYSCALLS)} syscalls denied)" if seccomp else "NO seccomp"
+    filtered = f"seccomp ({len(DENIED_SYSCALLS) + 1} syscalls denied)" if seccomp else "NO seccomp"
     spaces = "pid, mount, net, ipc, uts" + ("" if as_root else ", user")
     return ZygoteCommand(
         argv,
