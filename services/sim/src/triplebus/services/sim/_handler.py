@@ -34,7 +34,9 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     node: NodeConfig
     memory_mb: int = 2048
     max_timeout_s: float = 300.0
-    isolate_network: bool = True
+    # Development only: run programs without OS isolation where namespaces cannot be made.
+    # Logged loudly at start, and every ExecuteResult's `isolation` says UNSAFE.
+    unsafe_no_isolation: bool = False
     max_render_pixels: int = 1920 * 1080
     concurrency: int = 1
 
@@ -137,6 +139,7 @@ class SimHandler:
             sim_time_s=out.sim_time_s,
             wall_time_s=out.wall_time_s,
             worker=self.instance,
+            isolation=out.isolation,
         )
 
     def _observe(self, req: Message, scene: str) -> SceneObservation:
@@ -178,7 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sandboxes: list[Sandbox] = []
 
     def build(cfg: SimConfig, node: object) -> SimHandler:
-        box = Sandbox(memory_mb=cfg.memory_mb, isolate_network=cfg.isolate_network)
+        box = Sandbox(memory_mb=cfg.memory_mb, unsafe_no_isolation=cfg.unsafe_no_isolation)
         box.start()  # fail at start-up, not on the first request
         sandboxes.append(box)
         return SimHandler(
