@@ -90,12 +90,20 @@ def test_exec_detects_the_scene_from_the_object_names(
     assert code == 1 and out["programs"][0]["error_kind"] == "unknown_object"
 
 
-# A probe whose final state depends on the scene it starts from and on `np.pi` / `math.pi`.
+# A probe whose report depends on the scene it starts from and on `np.pi`, `math.pi`, `abs`.
 _PROBE = """\
 pos, quat = pri.get_obj_pose('green_block')
 pri.move(pos + np.array([0.0, 0.05 * math.cos(np.pi), 0.25 + 0.05 * math.sin(math.pi / 2)]), quat)
-pri.say(repr(float(np.pi)) + ' ' + repr(math.pi))
+pri.say(repr(float(np.pi)) + ' ' + repr(math.pi) + ' ' + str(abs(-2)))
 """
+# ... and on the state of `np.random` (which a worker seeds alike for each of its runs).
+_RNG_PROBE = _PROBE + "print(repr(float(np.random.rand())))\n"
+
+
+def _same_report(p: dict[str, Any], ref: dict[str, Any]) -> None:
+    assert p["ok"] and p["final_digest"] == ref["final_digest"]
+    assert p["final_state"] == ref["final_state"]
+    assert (p["said"], p["printed"], p["calls"]) == (ref["said"], ref["printed"], ref["calls"])
 
 
 def test_exec_world_changes_do_not_carry_over(
@@ -114,29 +122,33 @@ def test_exec_world_changes_do_not_carry_over(
     # The mover did change the world: the red block is somewhere else at its end.
     red = ref["final_state"]["objects"]["red_block"]["position"]
     assert math.dist(moved["final_state"]["objects"]["red_block"]["position"], red) > 0.05
+    # ... and the probe after it, and run twice on that sandbox, reports as on a fresh one.
     for p in probes:
-        assert p["final_state"] == ref["final_state"] and p["final_digest"] == ref["final_digest"]
-        assert p["said"] == ref["said"] and p["calls"] == ref["calls"]
+        _same_report(p, ref)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="today's sandbox keeps the np/math modules between runs, so `np.pi = 4.0` (accepted "
-    "by the static check) changes the next program; remove this mark once the sandbox "
-    "gives every run fresh modules or refuses the assignment",
-)
 def test_exec_interpreter_changes_do_not_carry_over(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    probe, mutator = tmp_path / "probe.py", tmp_path / "mutator.py"
-    probe.write_text(_PROBE)
-    mutator.write_text("np.pi = 4.0\nmath.pi = 4.0\npri.say('changed')\n")
-    _, alone = _exec(capsys, probe)
-    _, after = _exec(capsys, mutator, probe)
-    ref, (_, p) = alone["programs"][0], after["programs"]
-    assert p["said"] == ref["said"] == [f"{math.pi!r} {math.pi!r}"]
-    assert p["final_state"] == ref["final_state"]
+    probe = tmp_path / "probe.py"
+    probe.write_text(_RNG_PROBE)
+    mutators = {
+        "attributes.py": "np.pi = 4.0\nmath.pi = 4.0\n",
+        "names.py": "abs = len\nprint = None\nnp = None\nmath = None\n",
+        "rng.py": "np.random.seed(5)\nx = np.random.rand(100)\n",
+    }
+    files = [probe]
+    for name, code in mutators.items():
+        (tmp_path / name).write_text(code)
+        files += [tmp_path / name, probe]
+    _, out = _exec(capsys, *files)
+    ref, *runs = out["programs"]
+    assert ref["said"] == [f"{math.pi!r} {math.pi!r} 2"]
+    # A mutator is refused by the static check or runs without reaching the next program.
+    assert any(m["ok"] for m in runs[::2]), "every mutator was refused: nothing ran to carry over"
+    for m, p in zip(runs[::2], runs[1::2], strict=True):
+        assert m["ok"] or m["error_kind"] == "rejected", m
+        _same_report(p, ref)
 
 
 @pytest.mark.slow
