@@ -44,7 +44,7 @@ def test_peers_exchange_typed_messages_and_requests(procs: list[Proc]) -> None:
         req = ExecuteRequest(header=me.header(episode_id="ep-7"), code="pri.reset_robot()")
         rep = me.request("sim", req, timeout=10)
         assert isinstance(rep, ExecuteResult) and rep.worker == "w1"
-        assert rep.header.parent_id == req.header.msg_id and rep.header.episode_id == "ep-7"
+        assert rep.header.parent_id.startswith(req.header.msg_id + ".") and rep.header.episode_id == "ep-7"
         procs[0].expect(req.header.msg_id)
 
 
@@ -185,7 +185,8 @@ def test_a_request_nobody_could_take_is_reported_as_unsent() -> None:
         assert seen.wait(10)
         (ev,) = got
         assert ev.kind == "unsent" and ev.header.seq > req.header.seq
-        assert ev.detail == {"seq": req.header.seq, "msg_id": req.header.msg_id, "role": "sim"}
+        assert ev.detail["seq"] == req.header.seq and ev.detail["role"] == "sim"
+        assert ev.detail["msg_id"].startswith(req.header.msg_id + ".")  # its unguessable id
 
 
 def test_a_typed_publisher_checks_the_type_of_every_message() -> None:

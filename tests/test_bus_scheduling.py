@@ -49,11 +49,12 @@ def test_a_guessed_id_sent_first_does_not_answer_the_victim(server: tuple[int, P
         for n in (victim, attacker):
             assert n.wait_for_peers("sim", 1, 15) == ["g1"]
         seen = victim.request("sim", ExecuteRequest(header=victim.header(), code="a"), timeout=15)
-        # The attacker saw "victim/<n>" go by and guesses the next id.
-        sender, _, seq = seen.header.parent_id.rpartition("/")
-        guess = f"{sender}/{int(seq) + 1}"
+        # The attacker saw "victim/<n>.<suffix>" go by and guesses the next id as best it can.
+        sender, _, seen_id = seen.header.parent_id.rpartition("/")
+        seq = int(seen_id.partition(".")[0]) + 1
+        guess = f"{sender}/{seq}"
         forged = ExecuteRequest(
-            header=Header(msg_id=guess, sender=sender, sent_ns=time.time_ns(), seq=int(seq) + 1),
+            header=Header(msg_id=guess, sender=sender, sent_ns=time.time_ns(), seq=seq),
             code="evil",
         )
         stolen = attacker.request("sim", forged, timeout=15)
@@ -62,7 +63,8 @@ def test_a_guessed_id_sent_first_does_not_answer_the_victim(server: tuple[int, P
         assert mine.header.msg_id == guess
         reply = victim.request("sim", mine, timeout=15)
         assert isinstance(reply, ExecuteResult) and reply.api_calls == ["mine"]
-        assert reply.worker == "g1" and reply.header.parent_id == guess
+        assert reply.worker == "g1" and reply.header.parent_id.startswith(guess + ".")
+        assert reply.header.parent_id != stolen.header.parent_id  # the guess missed
     assert [jline(proc.expect('"handled"'))["handled"] for _ in range(3)] == ["a", "evil", "mine"]
 
 

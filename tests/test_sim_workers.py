@@ -114,4 +114,4 @@ def test_worker_killed_mid_request_is_rerun_elsewhere(workers: tuple[Deployment,
     assert box and isinstance(box[0], ExecuteResult), box
     rep = box[0]
     assert rep.ok and rep.worker != busy[0]
-    assert rep.header.parent_id == req.header.msg_id
+    assert rep.header.parent_id.startswith(req.header.msg_id + ".")  # one id on both workers

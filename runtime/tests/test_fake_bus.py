@@ -80,7 +80,8 @@ def test_request_reply_correlates_and_errors_are_typed() -> None:
     req = ExecuteRequest(header=cli.header(episode_id="ep1"), code="pri.reset_robot()")
     rep = cli.request("sim", req, timeout=1)
     assert isinstance(rep, ExecuteResult)
-    assert rep.header.parent_id == req.header.msg_id
+    # the request went out under its id plus a random suffix (see `unguessable`)
+    assert rep.header.parent_id.startswith(req.header.msg_id + ".")
     assert rep.header.episode_id == "ep1"
     with pytest.raises(RemoteError, match="ValueError: broken code") as err:
         cli.request("sim", ExecuteRequest(header=cli.header(), code="raise"), timeout=1)
@@ -103,7 +104,8 @@ def test_resent_request_is_answered_once_from_cache() -> None:
     req = ExecuteRequest(header=cli.header(), code="ok")
     first = cli.request("sim", req, timeout=1)
     second = cli.request("sim", req, timeout=1)
-    assert calls == [req.header.msg_id]
+    # one execution, under the request's id plus its unguessable suffix (see `unguessable`)
+    assert len(calls) == 1 and calls[0].startswith(req.header.msg_id + ".")
     assert first == second
 
 

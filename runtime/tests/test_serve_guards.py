@@ -24,7 +24,7 @@ from triplebus.runtime import (
     NodeConfig,
     RemoteError,
 )
-from triplebus.runtime._bus import ReplyCache
+from triplebus.runtime._bus import ReplyCache, unguessable
 from triplebus.schemas import ExecuteRequest, ExecuteResult, Header, Message, topics
 
 NS = "guards"
@@ -124,7 +124,7 @@ REQ = topics.rpc_request(NS, "sim", "s1")
 def _forged(msg_id: str, code: str) -> ExecuteRequest:
     """A request under someone else's msg_id, claiming to be them too."""
     sender, _, seq = msg_id.rpartition("/")
-    header = Header(msg_id=msg_id, sender=sender, sent_ns=time.time_ns(), seq=int(seq))
+    header = Header(msg_id=msg_id, sender=sender, sent_ns=time.time_ns(), seq=int(seq.partition(".")[0]))
     return ExecuteRequest(header=header, code=code)
 
 
@@ -175,9 +175,9 @@ def test_a_request_sent_first_under_the_victims_next_id_does_not_answer_the_vict
 ) -> None:
     _, handler, (victim, attacker) = _serve(open_node, "victim", "attacker")
     seen = victim.request("sim", ExecuteRequest(header=victim.header(), code="first"), timeout=15)
-    # The attacker saw "victim/1" go by and guesses the next id.
+    # The attacker saw "victim/1.<suffix>" go by and guesses the next id as best it can.
     sender, _, seq = seen.header.parent_id.rpartition("/")
-    guess = f"{sender}/{int(seq) + 1}"
+    guess = f"{sender}/{int(seq.partition('.')[0]) + 1}"
     stolen = attacker.request("sim", _forged(guess, "evil"), timeout=15)
     assert isinstance(stolen, ExecuteResult) and stolen.api_calls == ["evil"]
     mine = ExecuteRequest(header=victim.header(), code="mine")
@@ -186,6 +186,28 @@ def test_a_request_sent_first_under_the_victims_next_id_does_not_answer_the_vict
     # Computed from the victim's own request: its code ran.
     assert isinstance(reply, ExecuteResult) and reply.api_calls == ["mine"]
     assert handler.codes() == ["first", "evil", "mine"]
+
+
+def test_a_forged_reply_race_cannot_answer_the_victim(open_node: Open) -> None:
+    """The race the content-bound cache alone leaves open: the attacker's request under the
+    victim's next plain id runs first, and its reply (parent = that id) is published while the
+    victim is still waiting. The victim's request went out under an unguessable id, so the
+    reply is not the one it waits for."""
+    _, handler, (victim, attacker) = _serve(open_node, "victim", "attacker")
+    victim.request("sim", ExecuteRequest(header=victim.header(), code="first"), timeout=15)
+    attacker.publish(REQ, ExecuteRequest(header=attacker.header(), code="block"))
+    assert handler.started.wait(15)  # the one handler thread is held: both requests queue
+    mine = ExecuteRequest(header=victim.header(), code="mine")
+    attacker.publish(REQ, _forged(mine.header.msg_id, "evil"))  # the best guess there is
+    got: list[Message] = []
+    asking = threading.Thread(target=lambda: got.append(victim.request("sim", mine, timeout=30)))
+    asking.start()
+    _wait(lambda: handler.node.in_flight() == 3, "block, evil and mine in the server")
+    handler.gate.set()
+    asking.join(30)
+    assert handler.wait_ran(4) == ["first", "block", "evil", "mine"]
+    (reply,) = got
+    assert isinstance(reply, ExecuteResult) and reply.api_calls == ["mine"]
 
 
 def test_a_request_under_a_used_id_neither_replaces_nor_evicts_the_cached_reply(
@@ -212,7 +234,7 @@ def test_a_genuine_re_send_is_not_executed_twice(open_node: Open) -> None:
     asking = threading.Thread(target=lambda: got.append(cli.request("sim", slow, timeout=30)))
     asking.start()
     assert handler.started.wait(15)
-    cli.publish(REQ, slow)
+    cli.publish(REQ, unguessable(slow))  # the very message request() sent: same id, same bytes
     handler.gate.set()
     asking.join(30)
     assert len(got) == 1 and isinstance(got[0], ExecuteResult)

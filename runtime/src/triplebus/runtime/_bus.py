@@ -7,6 +7,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import logging
+import secrets
 import threading
 import time
 from collections import OrderedDict
@@ -296,6 +297,27 @@ class ReplyCache:
         with self._lock:
             if key in self._seen and self._seen[key] is None:
                 del self._seen[key]
+
+
+_REQUEST_KEY = secrets.token_bytes(16)
+
+
+def unguessable(msg: Message) -> Message:
+    """The request with a suffix on its msg_id: `<sender>/<seq>.<16 hex digits>`.
+
+    Ordinary ids are `<sender>/<seq>` (cheap, and predictable). A request's id also names the
+    reply the requester will accept, so a predictable one lets another client send a request
+    under a victim's next id and have its reply taken for the victim's. The suffix is a keyed
+    hash of the request under a key this process never shows, so nobody else can know it in
+    advance, even a client that sees every message; and the same request sent again (a
+    re-send) keeps its id, so a server still answers it once. Requests pay for it (one
+    encoding and one hash), published messages do not.
+    """
+    h = msg.header
+    tag = hashlib.blake2b(msgspec.json.encode(msg), key=_REQUEST_KEY, digest_size=8).hexdigest()
+    return msgspec.structs.replace(
+        msg, header=msgspec.structs.replace(h, msg_id=f"{h.msg_id}.{tag}")
+    )
 
 
 def request_loop(

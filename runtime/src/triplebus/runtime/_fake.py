@@ -22,6 +22,7 @@ from triplebus.runtime._bus import (
     draining_reply,
     header_factory,
     request_loop,
+    unguessable,
 )
 from triplebus.runtime.errors import DecodeError, NoPeer, PeerLost
 from triplebus.schemas import Event, Header, Message, schema_name, topics
@@ -246,6 +247,8 @@ class FakeBus:
                 self._pending.resolve(reply)
 
             self.subscribe(topics.rpc_reply_pattern(self.ns, role), resolve)
+
+        msg = unguessable(msg)
 
         def pick(tried: set[str]) -> str:
             inst = self._peers.pick(role, tried)

@@ -35,6 +35,7 @@ from triplebus.runtime._bus import (
     draining_reply,
     header_factory,
     request_loop,
+    unguessable,
 )
 from triplebus.runtime._config import NodeConfig, default_instance, zenoh_config
 from triplebus.runtime._signals import stop_on_signals
@@ -715,6 +716,7 @@ class Node:
             RemoteError: the instance replied with another `RpcError`.
         """
         self._reply_sub(role)
+        msg = unguessable(msg)
         rid = msg.header.msg_id
         sent = False
 

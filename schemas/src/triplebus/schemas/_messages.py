@@ -68,7 +68,9 @@ class Header(msgspec.Struct, frozen=True, kw_only=True, gc=False):
     Only strings and integers, so it can never be part of a reference cycle: `gc=False`
     keeps the garbage collector from tracking one more object per message.
 
-    `msg_id` is `<sender>/<seq>`: unique per deployment without a uuid per message.
+    `msg_id` is `<sender>/<seq>`: unique per deployment without a uuid per message; a
+    request's is `<sender>/<seq>.<16 hex digits>`, a suffix nobody else can predict (see
+    `triplebus.runtime._bus.unguessable`), because the id names the reply it will accept.
     `parent_id` is the causal parent (for a reply: the request's `msg_id`).
     """
 
