@@ -44,7 +44,8 @@ def test_peers_exchange_typed_messages_and_requests(procs: list[Proc]) -> None:
         req = ExecuteRequest(header=me.header(episode_id="ep-7"), code="pri.reset_robot()")
         rep = me.request("sim", req, timeout=10)
         assert isinstance(rep, ExecuteResult) and rep.worker == "w1"
-        assert rep.header.parent_id.startswith(req.header.msg_id + ".") and rep.header.episode_id == "ep-7"
+        assert rep.header.parent_id.startswith(req.header.msg_id + ".")
+        assert rep.header.episode_id == "ep-7"
         procs[0].expect(req.header.msg_id)
 
 

@@ -124,7 +124,8 @@ REQ = topics.rpc_request(NS, "sim", "s1")
 def _forged(msg_id: str, code: str) -> ExecuteRequest:
     """A request under someone else's msg_id, claiming to be them too."""
     sender, _, seq = msg_id.rpartition("/")
-    header = Header(msg_id=msg_id, sender=sender, sent_ns=time.time_ns(), seq=int(seq.partition(".")[0]))
+    number = int(seq.partition(".")[0])
+    header = Header(msg_id=msg_id, sender=sender, sent_ns=time.time_ns(), seq=number)
     return ExecuteRequest(header=header, code=code)
 
 
