@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import msgspec
-from triplebus.runtime import Bus, Handler, Node
 from triplebus.policy.check import check_code
+from triplebus.runtime import Bus, Handler, Node
 from triplebus.runtime.llm import BUILTIN_APIS, LLMClient, parse_solver
 from triplebus.runtime.service import LLMRole, LLMRoleConfig, run_service
 from triplebus.schemas import SolveRequest, SolveResult
