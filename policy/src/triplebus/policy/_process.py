@@ -194,6 +194,8 @@ def _execute(link: _Link, start: Start) -> Done:
     printer = Printer(_MAX_PRINT)
     budget = max(1.0, start.timeout_s)
     kind, message, line = "", "", None
+    # Every program starts from the same random state on every worker: runs are reproducible.
+    np.random.seed(0)
     try:
         if start.unrestricted:
             ns: dict[str, Any] = {"__builtins__": __builtins__, "__name__": "__native__"}

@@ -137,7 +137,9 @@ class PolicyRunner:
         proc = subprocess.Popen(
             cmd.argv,
             pass_fds=(theirs.fileno(),),
-            env={},
+            # The same string hashes on every worker, so a program iterating a set of names
+            # does so in the same order wherever it runs (final states are reproducible).
+            env={"PYTHONHASHSEED": "0"},
             cwd="/",
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,

@@ -176,7 +176,9 @@ def zygote_command(
     exe, binds, path = _python_parts()
     libs = {"c": _library("c"), "seccomp": _library("seccomp")}
     config = json.dumps({"ctrl_fd": ctrl_fd, "libs": libs, "seccomp": seccomp})
-    python = [exe, "-I", "-S", "-B", "-c", _boot(path), config]
+    # -s -S: no user site, no site-packages (sys.path is set by _boot), and no -I,
+    # so that the one variable the worker sets, PYTHONHASHSEED, still applies.
+    python = [exe, "-s", "-S", "-B", "-c", _boot(path), config]
     if unsafe:
         return ZygoteCommand(
             python,

@@ -377,6 +377,7 @@ def _print_reground(f: dict[str, Any]) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    from triplebus.services.sim._bench import bench_isolation, golden_digests, state_digest
     from triplebus.services.sim._executor import SandboxPool
     from triplebus.services.sim.reground import load_ldip, reground
 
@@ -423,6 +424,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     finally:
         if path != args.file:
             path.unlink(missing_ok=True)
+    golden = golden_digests(args.file)
+    if golden is not None:
+        results["golden_states"] = {
+            "recorded": sum(1 for r in report.runs if r.task.index in golden),
+            "same": sum(
+                1
+                for r in report.runs
+                if golden.get(r.task.index) == state_digest(r.outcome.final_state)
+            ),
+        }
+    results["isolation"] = bench_isolation()
     one = results["workers_1"]["wall_time_s"]
     many = results[f"workers_{args.workers}"]["wall_time_s"]
     results["speedup"] = one / many if many else 0.0
@@ -445,4 +457,20 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         con = Console()
         con.print(t)
         con.print(f"speed-up with {args.workers} workers: {results['speedup']:.2f}x")
+        if "golden_states" in results:
+            g = results["golden_states"]
+            con.print(f"final states equal to the recorded ones: {g['same']}/{g['recorded']}")
+        iso = results["isolation"]
+        if "refusal" in iso:
+            con.print(f"[red]isolation unavailable: {iso['refusal']}")
+        else:
+            con.print(
+                f"isolation: {iso['isolation']}\n"
+                f"  per program (empty, {iso['runs']} runs): p50 {iso['program_ms_p50']:.1f} ms,"
+                f" p95 {iso['program_ms_p95']:.1f} ms (target <= 20 ms)\n"
+                f"  per pri call ({iso['calls']} get_current_pose): {iso['call_ms']:.3f} ms, of"
+                f" which the pipe {iso['call_overhead_ms']:.3f} ms (target <= 0.2 ms; the call"
+                f" itself {iso['call_direct_ms']:.3f} ms)\n"
+                f"  worker start-up (pybullet scene + sandbox): {iso['worker_startup_s']:.2f} s"
+            )
     return 0
