@@ -115,3 +115,26 @@ def test_worker_killed_mid_request_is_rerun_elsewhere(workers: tuple[Deployment,
     rep = box[0]
     assert rep.ok and rep.worker != busy[0]
     assert rep.header.parent_id.startswith(req.header.msg_id + ".")  # one id on both workers
+
+
+# The first steps of the escape a review found (object arrays reinterpreted as raw memory, then
+# a fake array over all memory, then the real builtins): sent to a running triplebus-sim the
+# way any bus client can. The reply said ok=True before the policy process existed.
+ESCAPE = """
+holder = np.zeros(4, dtype='O')
+raw = np.ndarray((4,), dtype=np.int64, buffer=holder)
+raw[0] = 0
+"""
+
+
+def test_an_escape_sent_on_the_bus_is_refused_and_every_reply_says_what_isolates(
+    workers: tuple[Deployment, Node],
+) -> None:
+    _, node = workers
+    rep = node.request("sim", ExecuteRequest(header=node.header(), code=ESCAPE), timeout=60)
+    assert isinstance(rep, ExecuteResult) and not rep.ok
+    assert rep.error_kind == "rejected" and "dtype=" in rep.error_message
+    ok = node.request("sim", ExecuteRequest(header=node.header(), code=CODE), timeout=60)
+    assert isinstance(ok, ExecuteResult) and ok.ok
+    assert ok.isolation.startswith("namespaces (pid, mount, net, ipc, uts")
+    assert "seccomp" in ok.isolation and "UNSAFE" not in ok.isolation
