@@ -318,3 +318,59 @@ def test_unsafe_switch_is_reported_in_every_result() -> None:
         out = box.execute("pri.reset_robot()")
     assert out.ok
     assert out.isolation.startswith("UNSAFE (unsafe_no_isolation = true)")
+
+
+NON_ROOT = """
+import json
+from triplebus.policy._wire import Start
+from triplebus.services.sim._child import PolicyRunner
+runner = PolicyRunner(2048, unsafe=False)
+runner.start()
+out = {"isolation": runner.isolation, "refusal": runner.refusal}
+if not runner.refusal:
+    start = Start(code=CODE, apis=[], timeout_s=10, memory_mb=2048, unrestricted=True)
+    reply = runner.run(start, None)
+    out["printed"] = reply.printed
+runner.stop()
+print(json.dumps(out))
+"""
+
+
+def test_a_worker_that_is_not_root_isolates_through_a_user_namespace() -> None:
+    # The worker runs as uid 1000 with no capabilities (a user namespace of its own stands in
+    # for an unprivileged login): the sandbox then maps that user to the root of a further
+    # user namespace, and the same payloads are refused.
+    import subprocess
+    import sys
+
+    payload = (
+        PRELUDE
+        + textwrap.dedent(
+            """
+        import socket
+        results["ids"] = [os.getuid(), os.getgid()]
+        probe("socket", lambda: socket.socket())
+        probe("read shadow", lambda: open("/etc/shadow").read())
+        probe("write", lambda: open("/x", "w"))
+        probe("mount", lambda: c_call(libc.mount, b"none", b"/", b"tmpfs", 0, None))
+        """
+        )
+        + EPILOGUE
+    )
+    script = f"CODE = {payload!r}\n" + NON_ROOT
+    unshare = "/usr/bin/unshare"
+    r = subprocess.run(
+        [unshare, "--user", "--map-user=1000", "--map-group=1000", "--", sys.executable, "-c",
+         script],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["refusal"] == ""
+    assert "user), " in out["isolation"] and "uid 1000 outside" in out["isolation"]
+    got = json.loads(out["printed"].strip().splitlines()[-1])
+    assert got["ids"] == [0, 0]  # the root of its own user namespace: uid 1000 outside
+    assert got["socket"] == ["err", "EPERM"]
+    assert got["read shadow"] == ["err", "ENOENT"]
+    assert got["write"] == ["err", "EROFS"]
+    assert got["mount"] == ["err", "EPERM"]
