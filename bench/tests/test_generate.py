@@ -12,10 +12,9 @@ import pytest
 from triplebus.bench.cli import register_bench
 from triplebus.bench.generate import FAMILIES, HELD_OUT, TRAIN, generate_suite, vocabulary_words
 from triplebus.bench.suite import detect_scene
-from triplebus.runtime.scoring import state_error
+from triplebus.policy.scoring import parse_goal, state_error
 from triplebus.services.sim import Sandbox
 from triplebus.services.sim.reground import strip_fence
-from triplebus.services.sim.scoring import parse_goal
 
 
 @pytest.fixture(scope="module")

@@ -6,11 +6,16 @@ import json
 import math
 
 import pytest
-from triplebus.runtime.scoring import aggregate, goal_from_state, is_success, state_error
+from triplebus.policy.scoring import (
+    aggregate,
+    goal_from_state,
+    is_success,
+    parse_goal,
+    state_error,
+)
 from triplebus.schemas import Goal, ObjectPose, WorldState
 from triplebus.services.sim import load_scene
 from triplebus.services.sim.families import FAMILIES, classify_family
-from triplebus.services.sim.scoring import parse_goal
 
 GOAL_POS = json.dumps(
     {
@@ -39,7 +44,8 @@ def test_parse_goal_maps_goal_keys_to_object_names() -> None:
     assert goal.gripper_state == "open"
     assert set(goal.objects) == {"red_block", "blue_block"}
     partial = parse_goal({"gripper_pos": [0, 0, 0], "gripper_state": "initial",
-                          "block3_goal": [1, 2, 3]}, load_scene("partial"))  # fmt: skip
+                          "block3_goal": [1, 2, 3]},
+                         load_scene("partial").goal_key_to_name())  # fmt: skip
     assert partial.objects == {"block3": (1.0, 2.0, 3.0)}
     with pytest.raises(ValueError, match="gripper_state"):
         parse_goal({"gripper_pos": [0, 0, 0]})

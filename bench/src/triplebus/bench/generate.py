@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from triplebus.policy.api import DIRECTIONS
 from triplebus.services.sim.families import FAMILIES
 
 __all__ = ["FAMILIES", "HELD_OUT", "TRAIN", "Vocab", "build_task", "generate_suite"]
@@ -191,15 +192,9 @@ HELD_OUT = Vocab(
 
 _VOCABS = {"train": TRAIN, "held-out": HELD_OUT}
 
-_OFFSET = {"left": (0.0, 1.0), "right": (0.0, -1.0), "forward": (1.0, 0.0), "backward": (-1.0, 0.0)}
-_MOVE = {
-    "left": (0, 1, 0),
-    "right": (0, -1, 0),
-    "forward": (1, 0, 0),
-    "backward": (-1, 0, 0),
-    "up": (0, 0, 1),
-    "down": (0, 0, -1),
-}
+# Direction words as the robot API defines them (base frame: +x forward, +y left, +z up).
+_MOVE = {w: DIRECTIONS[w] for w in ("left", "right", "forward", "backward", "up", "down")}
+_OFFSET = {w: DIRECTIONS[w][:2] for w in ("left", "right", "forward", "backward")}
 _MIRROR = {"left": "right", "right": "left"}
 _MAX_REDRAWS = 10
 

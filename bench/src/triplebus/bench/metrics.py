@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import msgspec
-from triplebus.runtime.scoring import SUCCESS_THRESHOLD, Aggregate, aggregate
+from triplebus.policy.scoring import SUCCESS_THRESHOLD, Aggregate, aggregate
 
 __all__ = ["Row", "Stat", "by_group", "mean_std", "summarize", "summary_table"]
 

@@ -109,7 +109,7 @@ def score_row(
     wall_s: float = 0.0,
 ) -> Row:
     """A `Row` from an `EpisodeResult` (or None when the bus gave no result)."""
-    from triplebus.runtime.scoring import SUCCESS_THRESHOLD, state_error
+    from triplebus.policy.scoring import SUCCESS_THRESHOLD, state_error
 
     executed = bool(res is not None and res.executed_ok)
     state = (res.final_state if res is not None else None) or suite.initial

@@ -193,7 +193,7 @@ def _reground(
 ) -> None:
     """Execute the reference codes of `indices` from a reset scene each (as
     `triplebus.services.sim.reground` does) and store the reached goals in `data`."""
-    from triplebus.runtime.scoring import goal_from_state, state_error
+    from triplebus.policy.scoring import goal_from_state, state_error
     from triplebus.services.sim import SandboxPool
     from triplebus.services.sim._scene import load_scene
 

@@ -37,7 +37,7 @@ from triplebus.policy.names import (
     SAFE_BUILTIN_NAMES,
     SAFE_EXCEPTION_NAMES,
 )
-from triplebus.runtime.errors import TriplebusError
+from triplebus.schemas.errors import TriplebusError
 
 __all__ = [
     "ALLOWED_MODULE_IMPORTS",

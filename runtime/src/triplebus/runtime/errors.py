@@ -17,6 +17,8 @@ Each error says what was expected, what arrived, and what to do next.
 
 from __future__ import annotations
 
+from triplebus.schemas.errors import TriplebusError
+
 __all__ = [
     "BusError",
     "Busy",
@@ -29,10 +31,6 @@ __all__ = [
     "RequestTimeout",
     "TriplebusError",
 ]
-
-
-class TriplebusError(Exception):
-    """Base of every error triplebus raises on purpose."""
 
 
 class ConfigError(TriplebusError):

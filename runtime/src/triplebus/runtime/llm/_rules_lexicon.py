@@ -10,6 +10,8 @@ import difflib
 import re
 from typing import Final
 
+from triplebus.policy.api import DIRECTIONS as API_DIRECTIONS
+
 __all__ = [
     "COLORS",
     "COLOR_WORDS",
@@ -146,14 +148,10 @@ _CORNER_SUPERLATIVE: Final = re.compile(
     r"(?:corners?|vertices|edges|angles|sides)\b"
 )
 
-# Unit vectors in the base frame: +x forward, +y left, +z up.
-DIRECTIONS: Final[dict[str, tuple[int, int, int]]] = {
-    "left": (0, 1, 0),
-    "right": (0, -1, 0),
-    "forward": (1, 0, 0),
-    "backward": (-1, 0, 0),
-    "up": (0, 0, 1),
-    "down": (0, 0, -1),
+# Unit vectors in the base frame (+x forward, +y left, +z up) of the planner's six canonical
+# direction words, from the robot API's own table.
+DIRECTIONS: Final[dict[str, tuple[float, float, float]]] = {
+    word: API_DIRECTIONS[word] for word in ("left", "right", "forward", "backward", "up", "down")
 }
 
 _NUMBER_WORDS: Final[dict[str, float]] = {

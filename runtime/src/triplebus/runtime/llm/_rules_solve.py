@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
+from triplebus.runtime.llm._rules_lexicon import DIRECTIONS
 from triplebus.runtime.llm._rules_scene import MassSelector, Ref, Scene
 from triplebus.runtime.llm._rules_skills import direction_words, find_api
 from triplebus.runtime.llm._rules_tasks import (
@@ -32,14 +33,7 @@ from triplebus.schemas import ApiDef, SolveRequest
 
 __all__ = ["generate", "solve"]
 
-_VEC = {
-    "left": (0, 1, 0),
-    "right": (0, -1, 0),
-    "forward": (1, 0, 0),
-    "backward": (-1, 0, 0),
-    "up": (0, 0, 1),
-    "down": (0, 0, -1),
-}
+_VEC = DIRECTIONS  # the planner's canonical words, as the robot API defines them
 _MANIPULATION = (Pick, PlaceOn, PlaceRel, PlaceMiddle)
 
 

@@ -14,9 +14,9 @@ from typing import Any, Literal
 
 import msgspec
 from triplebus.policy.check import check_api_source, check_code
+from triplebus.policy.scoring import goal_from_state, state_error
 from triplebus.runtime import Bus, NodeConfig, RequestError, RequestTimeout, TriplebusError
 from triplebus.runtime.llm import BUILTIN_APIS
-from triplebus.runtime.scoring import goal_from_state, state_error
 from triplebus.schemas import (
     ApiDef,
     CameraFrame,

@@ -8,8 +8,8 @@ executor's parent side or the CLI does not load pybullet):
 - simulation: `SimWorld` (one pybullet client), `RobotAPI` (the `pri` object),
   `render_rgbd`, `camera_info`, `ground_truth_objects`, `ground_truth_observation`
 - execution: `Sandbox`, `SandboxPool`, `Outcome`, `preflight`, `builtin_api_defs`
-- scoring: `triplebus.runtime.scoring` (scene-aware goal parsing:
-  `triplebus.services.sim.scoring`); families: `triplebus.services.sim.families`;
+- scoring: `triplebus.policy.scoring` (a scene's goal keys: `SceneSpec.goal_key_to_name`);
+  families: `triplebus.services.sim.families`;
   re-grounding: `triplebus.services.sim.reground`
 - the bus worker: `SimHandler`, `main`
 """

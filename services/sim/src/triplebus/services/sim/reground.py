@@ -18,13 +18,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from triplebus.runtime.scoring import goal_from_state, is_success, state_error
+from triplebus.policy.scoring import goal_from_state, is_success, parse_goal, state_error
 from triplebus.schemas import Goal, WorldState
 from triplebus.services.sim._errors import SimError
 from triplebus.services.sim._executor import Outcome, Sandbox, SandboxPool
 from triplebus.services.sim._scene import SceneSpec, load_scene, scene_names
 from triplebus.services.sim.families import FAMILIES, classify_family
-from triplebus.services.sim.scoring import parse_goal
 
 __all__ = [
     "LDIP1_ARM_DEPENDENT",
@@ -130,7 +129,8 @@ def load_ldip(path: str | Path, scene: SceneSpec | None = None) -> list[LdipTask
     raw = _read_raw(path)
     tasks = []
     for i, t in enumerate(raw):
-        goal = parse_goal(t["goal_pos"], scene) if t.get("goal_pos") else None
+        names = scene.goal_key_to_name() if scene is not None else None
+        goal = parse_goal(t["goal_pos"], names) if t.get("goal_pos") else None
         tasks.append(
             LdipTask(
                 index=i,
