@@ -242,8 +242,11 @@ def test_the_environment_holds_no_secrets(
 ) -> None:
     monkeypatch.setenv("TRIPLEBUS_TEST_SECRET", "hunter2")
     got = run_payload(sandbox, 'results["env"] = dict(os.environ)')
-    # What the zygote sets for numpy, and the shell that built the view its working directory.
-    assert got["env"] == {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PWD": "/"}
+    # What the zygote sets for numpy, the worker's fixed hash seed, and the shell that built
+    # the view its working directory.
+    assert got["env"] == {
+        "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "PWD": "/", "PYTHONHASHSEED": "0"
+    }  # fmt: skip
 
 
 # --- one layer at a time ------------------------------------------------------------------

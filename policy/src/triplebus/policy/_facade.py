@@ -138,7 +138,7 @@ class Printer:
 def _loaded_numpy_module(
     name: str, globals: Any = None, locals: Any = None, fromlist: Any = (), level: int = 0
 ) -> Any:
-    """`__import__` for numpy's C code only: it returns numpy modules already loaded.
+    """`__import__` for numpy's C code only: it succeeds for numpy modules already loaded.
 
     numpy's C functions import helpers lazily (`ndarray.sum` fetches `numpy._core._methods`),
     and CPython looks `__import__` up in the builtins of the frame that is running: the
@@ -146,10 +146,12 @@ def _loaded_numpy_module(
     import anything. This one loads nothing and knows only numpy. Program code cannot name
     it (the static check refuses dunder names and `import`).
     """
-    top = name.partition(".")[0]
-    if level != 0 or top != "numpy" or name not in sys.modules:
+    # CPython's C-level import (PyImport_Import) calls this for its side effect only and then
+    # reads sys.modules itself, so nothing needs to be handed back: a module given to the
+    # caller would be a real one, which is what the facades exist to keep from programs.
+    if level != 0 or not name.startswith("numpy.") or name not in sys.modules:
         raise ImportError(f"import of {name!r} is not available in policy code")
-    return sys.modules[name] if fromlist else sys.modules[top]
+    return None
 
 
 def safe_builtins(printer: Printer) -> dict[str, Any]:

@@ -185,7 +185,8 @@ def _namespace(link: _Link, printer: Printer, start: Start) -> dict[str, Any]:
         # Learned APIs (checked by the robot's side before the run) share the program's
         # namespace, so they call `pri` and each other; one of an encapsulated API's name
         # replaces the robot's implementation.
-        exec(compile(source, f"<api:{name}>", "exec"), ns)
+        tree = _strip_allowed_imports(ast.parse(source, filename=f"<api:{name}>"))
+        exec(compile(tree, f"<api:{name}>", "exec"), ns)
         setattr(pri, name, _learned(link, name, ns[name]))
     return ns
 
@@ -196,13 +197,13 @@ def _execute(link: _Link, start: Start) -> Done:
     kind, message, line = "", "", None
     # Every program starts from the same random state on every worker: runs are reproducible.
     np.random.seed(0)
+    ns: dict[str, Any] = {}
     try:
         if start.unrestricted:
-            ns: dict[str, Any] = {"__builtins__": __builtins__, "__name__": "__native__"}
-            ns["print"] = printer.print
+            ns.update(__builtins__=__builtins__, __name__="__native__", print=printer.print)
             code = compile(start.code, POLICY_FILE, "exec")
         else:
-            ns = _namespace(link, printer, start)
+            ns.update(_namespace(link, printer, start))
             tree = _strip_allowed_imports(ast.parse(start.code, filename=POLICY_FILE))
             code = compile(tree, POLICY_FILE, "exec")
         exec(code, ns)
@@ -230,6 +231,9 @@ def _execute(link: _Link, start: Start) -> Done:
         line = _policy_line(exc.__traceback__)
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
+        # What the program built (a list that took all its memory, say) goes before the
+        # report is made, so that there is room to make it.
+        ns.clear()
     return Done(
         ok=not kind,
         error_kind=kind,
@@ -254,7 +258,12 @@ def run(rfd: int, wfd: int, confine: Callable[[], None]) -> NoReturn:
         start = msgspec.json.decode(read_frame(rfd, MAX_START_FRAME), type=Start)
         _limit(start)
         confine()
-        done = _execute(link, start)
+        try:
+            done = _execute(link, start)
+        except MemoryError:  # out of memory again while the first one was being handled
+            done = Done(
+                ok=False, error_kind="memory", error_message="policy code ran out of memory"
+            )
         try:
             link.send(done)
         except MemoryError:

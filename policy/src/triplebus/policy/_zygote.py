@@ -6,7 +6,8 @@ unprivileged user without capabilities. It imports numpy and the policy runtime 
 the seccomp filter once, and then serves a control socket (fd given in argv):
 
     {"op": "spawn"} + two fds (program's read end, program's write end)  -> {"pid": N}
-    {"op": "reap"}   kill the current program if it still runs, wait     -> {"status": S}
+    {"op": "reap", "grace": G}  kill the program if it still runs     -> {"status": S,
+                                after G s at most, and wait               "killed": K}
 
 Each forked child closes every other fd, sets its rlimits, loads the seccomp filter and runs
 exactly one program (`_process.run`); it never returns here. The zygote itself never runs
@@ -26,6 +27,7 @@ import contextlib
 import json
 import signal
 import socket
+import time
 from typing import Any
 
 from triplebus.policy.seccomp import seccomp_filter
@@ -47,6 +49,9 @@ def _child(rfd: int, wfd: int, flt: Any) -> None:
 
 def main() -> None:
     """Entry point: `python -I -S -c ... <json config>` (see `_isolation.zygote_command`)."""
+    # The zygote is PID 1 of its namespace: the kernel ignores signals it has no handler for,
+    # and Python's own SIGINT handler is the one it would have. No signal is meant for it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     config = json.loads(sys.argv[1])
     ctrl = socket.socket(fileno=int(config["ctrl_fd"]))
     flt = seccomp_filter(config["libs"]) if config.get("seccomp", True) else None
@@ -60,7 +65,8 @@ def main() -> None:
         msg, fds, _flags, _addr = socket.recv_fds(ctrl, 4096, 2)
         if not msg:
             break  # the worker is gone
-        op = json.loads(msg).get("op")
+        request = json.loads(msg)
+        op = request.get("op")
         if op == "spawn" and len(fds) == 2 and not child:
             child = os.fork()
             if child == 0:
@@ -70,11 +76,21 @@ def main() -> None:
                 os.close(fd)
             ctrl.sendall(json.dumps({"pid": child}).encode())
         elif op == "reap" and child:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(child, signal.SIGKILL)
-            _, status = os.waitpid(child, 0)
+            # Whether it had ended by itself tells the worker whose the exit status is. A
+            # process that closed its pipe is given `grace` seconds to finish dying.
+            until = time.monotonic() + min(float(request.get("grace", 0.0)), 1.0)
+            pid, status = os.waitpid(child, os.WNOHANG)
+            while pid == 0 and time.monotonic() < until:
+                time.sleep(0.002)
+                pid, status = os.waitpid(child, os.WNOHANG)
+            killed = pid == 0
+            if killed:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(child, signal.SIGKILL)
+                _, status = os.waitpid(child, 0)
             child = 0
-            ctrl.sendall(json.dumps({"status": os.waitstatus_to_exitcode(status)}).encode())
+            reply = {"status": os.waitstatus_to_exitcode(status), "killed": killed}
+            ctrl.sendall(json.dumps(reply).encode())
         else:
             for fd in fds:
                 os.close(fd)

@@ -60,7 +60,8 @@ _FORBIDDEN_ATTRIBUTES: frozenset[str] = frozenset(
         "testing", "os", "sys", "gi_frame", "gi_code", "f_globals", "f_locals", "f_back",
         "tb_frame", "cr_frame", "mro", "func_globals", "system", "popen", "open",
         "setflags", "getfield", "setfield", "view", "data", "base", "resize", "flags",
-        "frombuffer", "fromstring", "from_dlpack", "itemset", "newbyteorder",
+        "frombuffer", "fromstring", "from_dlpack", "itemset", "newbyteorder", "tobytes",
+        "tostring",
     }
 )  # fmt: skip
 # Bare names refused even if a namespace happened to provide them.
@@ -74,6 +75,12 @@ _FORBIDDEN_NAMES: frozenset[str] = frozenset(
         "credits", "copyright",
     }
 )  # fmt: skip
+
+# Array methods whose next positional argument is a dtype: how many come before it.
+_DTYPE_SECOND: dict[str, int] = {
+    "sum": 1, "prod": 1, "cumsum": 1, "cumprod": 1, "mean": 1, "std": 1, "var": 1,
+    "trace": 3, "nansum": 1, "nanprod": 1, "nanmean": 1, "nancumsum": 1, "nancumprod": 1,
+}  # fmt: skip
 
 # Keywords of numpy constructors that reinterpret raw memory.
 _FORBIDDEN_KEYWORDS: frozenset[str] = frozenset({"buffer", "strides", "offset"})
@@ -310,6 +317,15 @@ class _Checker(ast.NodeVisitor):
             and func.attr == "ndarray"
         ):
             self._bad(node, "np.ndarray(...) cannot be called; build arrays with np.array")
+        if (
+            isinstance(func, ast.Attribute)
+            and func.attr in _DTYPE_SECOND
+            and len(node.args) > _DTYPE_SECOND[func.attr]
+        ):
+            # `a.cumsum(0, 'O')`: array methods take a dtype positionally, and they are the
+            # numpy calls the facade cannot wrap; pass options by keyword (dtype= is checked).
+            self._bad(node, f".{func.attr} takes at most {_DTYPE_SECOND[func.attr]} positional "
+                      "argument(s) here; pass the others by keyword")  # fmt: skip
         if (
             isinstance(func, ast.Attribute)
             and func.attr == "astype"

@@ -14,7 +14,7 @@ import ctypes.util
 import errno
 from typing import Any
 
-__all__ = ["DENIED_SYSCALLS", "seccomp_filter"]
+__all__ = ["DENIED_SYSCALLS", "FCNTL_DENIED", "seccomp_filter"]
 
 DENIED_SYSCALLS: tuple[str, ...] = (
     # no network, not even a unix socket to a peer found on the filesystem
@@ -39,9 +39,20 @@ DENIED_SYSCALLS: tuple[str, ...] = (
     "mknodat", "memfd_create", "sethostname", "setdomainname", "settimeofday",
     "clock_settime", "clock_adjtime", "adjtimex", "vhangup", "lookup_dcookie",
     "fanotify_init", "move_pages", "migrate_pages",
+    # another process's scheduling (the zygote's: every later program would inherit it)
+    "setpriority", "sched_setaffinity", "sched_setscheduler", "sched_setparam",
+    "sched_setattr", "ioprio_set",
+    # SysV and POSIX IPC: objects in the zygote's IPC namespace outlive the program, and
+    # shared memory is not bounded by its address-space limit
+    "shmget", "shmat", "shmctl", "shmdt", "msgget", "msgsnd", "msgrcv", "msgctl", "semget",
+    "semop", "semtimedop", "semctl", "mq_open", "mq_unlink", "mq_timedsend",
+    "mq_timedreceive", "mq_notify", "mq_getsetattr",
 )  # fmt: skip
-"""Refused with EPERM once a policy process has loaded its filter, as is `prlimit64` when it
-would set a limit; all other calls pass."""
+"""Refused with EPERM once a policy process has loaded its filter, as are `prlimit64` when it
+would set a limit and the `fcntl` commands in `FCNTL_DENIED`; all other calls pass."""
+
+FCNTL_DENIED: tuple[int, ...] = (8, 10, 15)
+"""F_SETOWN, F_SETSIG, F_SETOWN_EX."""
 
 
 def seccomp_filter(libs: dict[str, str]) -> Any:
@@ -67,4 +78,8 @@ def seccomp_filter(libs: dict[str, str]) -> Any:
                 raise RuntimeError(f"cannot deny {name}: {exc}") from exc
     # prlimit64(pid, resource, new_limit, old_limit): refused when new_limit is not NULL.
     flt.add_rule(deny, "prlimit64", pyseccomp.Arg(2, pyseccomp.NE, 0))
+    # fcntl(fd, cmd, ...): no F_SETOWN / F_SETSIG / F_SETOWN_EX, through which the kernel
+    # would signal another process (the zygote) on the program's behalf.
+    for cmd in FCNTL_DENIED:
+        flt.add_rule(deny, "fcntl", pyseccomp.Arg(1, pyseccomp.EQ, cmd))
     return flt

@@ -24,6 +24,9 @@ __all__ = ["RobotAPI"]
 
 FloatArray = npt.NDArray[np.float64]
 
+_MAX_ENTRY = 200
+"""Characters of one `calls` entry (5,000 entries at most: about 1 MB in all)."""
+
 
 _F = TypeVar("_F", bound=Callable[..., Any])
 
@@ -80,9 +83,16 @@ class RobotAPI:
         self._log(name, tuple(args), kwargs)
 
     def _log(self, name: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
-        if len(self.calls) < self._max_calls:
+        if len(self.calls) >= self._max_calls:
+            return
+        try:
             parts = [_fmt(a) for a in args] + [f"{k}={_fmt(v)}" for k, v in kwargs.items()]
-            self.calls.append(f"{name}({', '.join(parts)})")
+        except RecursionError:  # arguments nested past any use: the call is logged unread
+            parts = ["..."]
+        entry = f"{name}({', '.join(parts)})"
+        if len(entry) > _MAX_ENTRY:  # the log goes back in the reply: bounded per entry
+            entry = entry[: _MAX_ENTRY - 4] + "...)"
+        self.calls.append(entry)
 
     # --- argument helpers ----------------------------------------------------------------
 

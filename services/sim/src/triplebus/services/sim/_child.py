@@ -192,9 +192,9 @@ class PolicyRunner:
         if proc is not None:
             self._reap(proc)
 
-    def _control(self, op: str, fds: list[int] | None = None) -> dict[str, Any]:
+    def _control(self, op: str, fds: list[int] | None = None, **args: Any) -> dict[str, Any]:
         assert self._ctrl is not None
-        body = json.dumps({"op": op}).encode()
+        body = json.dumps({"op": op, **args}).encode()
         if fds:
             socket.send_fds(self._ctrl, [body], fds)
         else:
@@ -223,7 +223,10 @@ class PolicyRunner:
             os.set_blocking(p2c_w, False)
             deadline = time.monotonic() + max(1.0, start.timeout_s) + _REPORT_GRACE_S
             done, worker_kind, worker_message = self._serve(start, api, p2c_w, c2p_r, deadline)
-            status = self._control("reap").get("status")
+            # A process that closed its pipe is dying: let its own exit status tell how.
+            closed = done is None and not worker_kind
+            reaped = self._control("reap", grace=0.5 if closed else 0.0)
+            status, killed = reaped.get("status"), bool(reaped.get("killed"))
         except OSError as exc:
             # The zygote is gone or stuck: restart it for the next program.
             self.stop()
@@ -244,6 +247,10 @@ class PolicyRunner:
                 kind, message, line = done.error_kind, done.error_message, done.error_line
                 if kind not in _CHILD_KINDS:
                     kind, message = "protocol", f"the policy process reported {kind[:40]!r}"
+        elif not worker_kind and killed:
+            # Alive but silent when the worker was done with it: it stopped reading or
+            # talking on its pipe.
+            kind, message = "protocol", "the policy process stopped answering on its pipe"
         elif not worker_kind:
             kind, message = _death(status)
         return ExecReply(
@@ -263,6 +270,7 @@ class PolicyRunner:
         self, start: Start, api: RobotAPI | None, wfd: int, rfd: int, deadline: float
     ) -> tuple[Done | None, str, str]:
         """Answer the program's calls until it is done; (its Done, worker's kind, message)."""
+        learned = {name for name, _ in start.apis}
         try:
             write_frame(wfd, self._encode(start), deadline)
             while True:
@@ -273,11 +281,15 @@ class PolicyRunner:
                     case Call(api=name, args=args, kwargs=kwargs):
                         write_frame(wfd, self._answer(api, name, args, kwargs), deadline)
                     case Enter(api=name, args=args, kwargs=kwargs):
-                        if api is not None:
+                        # Only this job's learned APIs are logged this way; the built-in
+                        # calls in the log are the ones the worker itself answered.
+                        if api is not None and name in learned:
                             api.log_call(name, args, kwargs)
         except TimeoutError:
             budget = max(1.0, start.timeout_s)
             return None, "timeout", f"policy code ran longer than {budget:.3g} s (wall time)"
+        except BrokenPipeError:
+            return None, "", ""  # it closed its end: its exit status says how it ended
         except FrameError as exc:
             if "closed" in str(exc):
                 return None, "", ""  # it died: the exit status says how
@@ -289,13 +301,21 @@ class PolicyRunner:
         self, api: RobotAPI | None, name: str, args: list[Any], kw: dict[str, Any]
     ) -> bytes:
         if api is None or name not in BUILTIN_API_NAMES:
-            return self._encode(Raise(kind="api_usage", message=f"unknown robot API pri.{name}"))
+            return self._raise("api_usage", f"unknown robot API pri.{name[:80]}")
         try:
             return self._encode(Ret(value=getattr(api, name)(*args, **kw)))
         except SimError as exc:
-            return self._encode(Raise(kind=exc.kind, message=str(exc)))
+            return self._raise(exc.kind, str(exc))
         except MemoryError:
-            return self._encode(Raise(kind="memory", message="the robot ran out of memory"))
+            return self._raise("memory", "the robot ran out of memory")
+        except Exception as exc:  # arguments JSON carries but the API cannot use
+            # (an int too big for a float, lists nested too deep): the caller's mistake, and
+            # the worker must outlive it.
+            return self._raise("api_usage", f"pri.{name}: {type(exc).__name__}: {exc}")
+
+    def _raise(self, kind: str, message: str) -> bytes:
+        # Bounded, so that the reply always fits the policy process's reply cap.
+        return self._encode(Raise(kind=kind, message=message[:_MAX_MESSAGE]))
 
 
 def _death(status: Any) -> tuple[str, str]:

@@ -112,6 +112,11 @@ def _learned_arity(source: str, name: str) -> tuple[int, int, tuple[str, ...]] |
     return None
 
 
+def learned_sources(apis: Sequence[ApiDef]) -> list[tuple[str, str]]:
+    """(name, source) of the learned APIs among `apis`: what the policy process defines."""
+    return [(a.name, a.source) for a in apis if not a.builtin and a.source]
+
+
 def preflight(
     code: str, scene: SceneSpec, apis: Sequence[ApiDef] = ()
 ) -> tuple[str, str, int] | None:
@@ -120,6 +125,12 @@ def preflight(
     Returns:
         None when the code may run, else (error_kind, message, line).
     """
+    defined = [name for name, _ in learned_sources(apis)]
+    twice = sorted({n for n in defined if defined.count(n) > 1})
+    if twice:
+        # The policy process defines every source it is given, in order: each one must be
+        # the one that was checked.
+        return "rejected", f"learned API {twice[0]!r} is given more than once", 0
     learned = {a.name: a for a in apis if not a.builtin and a.source}
     api_names = BUILTIN_API_NAMES | set(learned)
     for a in learned.values():
@@ -209,6 +220,8 @@ def preflight(
 
 _GRACE_S = 10.0
 _START_TIMEOUT_S = 60.0
+MAX_TIMEOUT_S = 3600.0
+"""The longest budget one program may have (the service's `max_timeout_s` caps it further)."""
 
 
 class Sandbox:
@@ -343,7 +356,13 @@ class Sandbox:
             except BrokenPipeError:
                 line: bytes | None = b""
             else:
-                line = self._read_line(time.monotonic() + deadline_s)
+                try:
+                    line = self._read_line(time.monotonic() + deadline_s)
+                except BaseException:
+                    # A job is out and its reply may still come: a later call would read it
+                    # as its own. Only a new worker is in step with us again.
+                    self._kill()
+                    raise
             if line:
                 return self._decoder.decode(line)
             if line is None:
@@ -384,6 +403,12 @@ class Sandbox:
             dry_run: only run the static and pre-flight checks.
         """
         t0 = time.perf_counter()
+        if not (isinstance(timeout_s, int | float) and 0 < timeout_s <= MAX_TIMEOUT_S):
+            return Outcome.error(
+                "api_usage",
+                f"timeout_s must be a number of seconds in (0, {MAX_TIMEOUT_S:.0f}], "
+                f"got {timeout_s!r}",
+            )
         try:
             spec = load_scene(scene)
         except UnknownSceneError as exc:
@@ -398,7 +423,7 @@ class Sandbox:
             code=code,
             scene=scene,
             reset=reset,
-            apis=[(a.name, a.source) for a in apis if not a.builtin and a.source],
+            apis=learned_sources(apis),
             layout_seed=layout_seed,
             timeout_s=timeout_s,
         )
@@ -433,6 +458,7 @@ class Sandbox:
         do is what the OS layer allows; the isolation tests use this to show it. No bus
         message reaches this method (`SimHandler` only calls `execute`).
         """
+        assert 0 < timeout_s <= MAX_TIMEOUT_S, timeout_s
         reply = self._call(NativeJob(code=code, timeout_s=timeout_s), timeout_s + _GRACE_S)
         if not isinstance(reply, ExecReply):
             raise _as_error(reply)

@@ -41,6 +41,7 @@ SANDBOX_UID = 65534
 
 _ROOT_CANDIDATES = ("/mnt", "/media", "/srv", "/opt", "/home")
 _TMPFS_OPTIONS = "size=1m,nr_inodes=4096,mode=0755,nosuid,nodev"
+_HIDE = "mode=0555,nosuid,nodev,noexec"
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,7 +129,7 @@ def _tool(name: str) -> str:
     return found
 
 
-def _mount_script(root: str, binds: list[str]) -> list[str]:
+def _mount_script(root: str, binds: list[str], hidden: list[str]) -> list[str]:
     q = shlex.quote
     lines = ["set -eu", f"mount -t tmpfs -o {_TMPFS_OPTIONS} triplebus-sandbox {q(root)}"]
     for top in ("/lib", "/lib64", "/lib32", "/libx32", "/bin", "/sbin"):
@@ -142,6 +143,11 @@ def _mount_script(root: str, binds: list[str]) -> list[str]:
         else:
             lines.append(f"mkdir -p {q(str(Path(dst).parent))} && : > {q(dst)}")
         lines.append(f"mount --bind -o ro,nosuid,nodev {q(src)} {q(dst)}")
+    for path in hidden:
+        # inside a bound directory, but not needed: an empty read-only tmpfs covers it
+        lines.append(
+            f"mount -t tmpfs -o ro,size=4k,nr_inodes=1,{_HIDE} triplebus-empty {q(root + path)}"
+        )
     lines.append(f"mount -o remount,ro,bind {q(root)}")
     return lines
 
@@ -209,8 +215,14 @@ def zygote_command(
         who = f"uid/gid {uid}, no groups"
     else:
         who = f"the root of a user namespace (uid {os.getuid()} outside)"
+    # The standard library's own site-packages (the host interpreter's third-party packages):
+    # numpy, msgspec and pyseccomp are bound on their own.
+    # (Not when one of those lives there: an interpreter without a virtual environment.)
+    site = os.path.realpath(os.path.join(os.path.dirname(os.__file__), "site-packages"))
+    needed_there = any(os.path.realpath(b).startswith(site + os.sep) for b in binds)
+    hidden = [site] if os.path.isdir(site) and not needed_there else []
     script = [
-        *_mount_script(root, view),
+        *_mount_script(root, view, hidden),
         shlex.join([unshare, f"--root={root}", "--wd=/", "--", *drop, "--", *python]),
     ]
     script[-1] = "exec " + script[-1]
@@ -218,7 +230,11 @@ def zygote_command(
     if not as_root:
         namespaces += ["--user", "--map-root-user"]
     argv = [unshare, *namespaces, "--", "/bin/sh", "-c", "\n".join(script)]
-    filtered = f"seccomp ({len(DENIED_SYSCALLS) + 1} syscalls denied)" if seccomp else "NO seccomp"
+    filtered = (
+        f"seccomp ({len(DENIED_SYSCALLS) + 2} syscalls denied or limited)"
+        if seccomp
+        else "NO seccomp"
+    )
     spaces = "pid, mount, net, ipc, uts" + ("" if as_root else ", user")
     return ZygoteCommand(
         argv,
