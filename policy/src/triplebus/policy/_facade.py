@@ -3,9 +3,11 @@
 A program never sees a real module. `np` is a fresh object whose members are the allowed
 numpy functions (`triplebus.policy.names`), each checked on the way out: an array of an
 object, void, string-of-bytes or datetime dtype is refused, and so are the constructor
-arguments that reinterpret memory (`buffer=`, `strides=`, `offset=`). `np.ndarray` works with
-`isinstance` but cannot be called. `math` is a fresh object with the allowed math functions.
-`print` keeps a bounded amount of text in a closure the program cannot reach.
+arguments that reinterpret memory (`buffer=`, `strides=`, `offset=`). The arrays handed out
+are of the subclass `array`, which refuses those dtypes for every array derived from it.
+`np.ndarray` works with `isinstance` but cannot be called. `math` is a fresh object with the
+allowed math functions. `print` keeps a bounded amount of text in a closure the program
+cannot reach.
 
 This is the language layer, one of several: the policy process runs in its own namespaces
 under seccomp, new for every program, so what a program does to these objects dies with it.
@@ -30,13 +32,48 @@ from triplebus.policy.names import (
     SAFE_BUILTIN_NAMES,
 )
 
-__all__ = ["ALLOWED_DTYPE_KINDS", "Printer", "make_math", "make_numpy", "safe_builtins"]
+__all__ = [
+    "ALLOWED_DTYPE_KINDS",
+    "Printer",
+    "array",
+    "make_math",
+    "make_numpy",
+    "policy_array",
+    "safe_builtins",
+]
 
 ALLOWED_DTYPE_KINDS = frozenset("biufcU")
 """numpy dtype kinds a program may hold: booleans, integers, floats, complex, text."""
 
 _MEMORY_KEYWORDS = frozenset({"buffer", "strides", "offset"})
 _CONSTANTS = {"pi": np.pi, "e": np.e, "inf": np.inf, "nan": np.nan}
+
+
+class array(np.ndarray):  # lower case: its repr then reads as numpy's own, "array([...])"
+    """The arrays a program holds: numpy arrays that cannot take a non-numeric dtype.
+
+    numpy calls `__array_finalize__` for every array made from one of these (a method's
+    result, an operator's, `astype`, a slice), so an object array cannot come out of one,
+    however the method was reached (as a value, through `map`, with `*args`, or by numpy
+    promoting a too-large int to object).
+    """
+
+    def __array_finalize__(self, obj: Any) -> None:
+        if self.dtype.kind not in ALLOWED_DTYPE_KINDS:
+            raise TypeError(
+                f"arrays of dtype {self.dtype} are not available in policy code; "
+                "use numbers (dtype=float or int)"
+            )
+
+
+def policy_array(value: Any) -> Any:
+    """`value` with every numpy array in it (top level or in a tuple/list) as an `array`."""
+    if type(value) is np.ndarray:
+        _refuse_dtype(value)
+        return value.view(array)
+    if isinstance(value, tuple | list) and any(type(v) is np.ndarray for v in value):
+        return type(value)(policy_array(v) for v in value)
+    return value
 
 
 def _refuse_dtype(value: Any) -> None:
@@ -60,7 +97,7 @@ def _checked(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
             raise TypeError(f"np.{name}: {sorted(bad)[0]}= is not available in policy code")
         out = fn(*args, **kwargs)
         _refuse_dtype(out)
-        return out
+        return policy_array(out)
 
     return call
 

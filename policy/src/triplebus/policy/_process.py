@@ -24,7 +24,13 @@ from typing import Any, NoReturn
 
 import msgspec
 import numpy as np
-from triplebus.policy._facade import Printer, make_math, make_numpy, safe_builtins
+from triplebus.policy._facade import (
+    Printer,
+    make_math,
+    make_numpy,
+    policy_array,
+    safe_builtins,
+)
 from triplebus.policy._wire import (
     Call,
     Done,
@@ -80,6 +86,8 @@ def _plain(value: Any) -> Any:
         return value.tolist()
     if isinstance(value, np.generic):
         return value.item()
+    if isinstance(value, np.ndarray):
+        raise TypeError(f"an array of dtype {value.dtype} cannot be passed to the robot")
     raise TypeError(f"a {type(value).__name__} cannot be passed to the robot")
 
 
@@ -110,7 +118,7 @@ def _rebuild(api: str, value: Any) -> Any:
     kind = API_RETURNS.get(api, "none")
     if kind == "pose":
         pos, quat = value
-        return np.array(pos, dtype=float), np.array(quat, dtype=float)
+        return policy_array((np.array(pos, dtype=float), np.array(quat, dtype=float)))
     if kind == "float":
         return float(value)
     return None

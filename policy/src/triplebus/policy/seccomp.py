@@ -80,6 +80,8 @@ def seccomp_filter(libs: dict[str, str]) -> Any:
     flt.add_rule(deny, "prlimit64", pyseccomp.Arg(2, pyseccomp.NE, 0))
     # fcntl(fd, cmd, ...): no F_SETOWN / F_SETSIG / F_SETOWN_EX, through which the kernel
     # would signal another process (the zygote) on the program's behalf.
+    # The kernel reads the command as a 32-bit int: compare only the low 32 bits, or
+    # `(1 << 32) | F_SETOWN` would pass.
     for cmd in FCNTL_DENIED:
-        flt.add_rule(deny, "fcntl", pyseccomp.Arg(1, pyseccomp.EQ, cmd))
+        flt.add_rule(deny, "fcntl", pyseccomp.Arg(1, pyseccomp.MASKED_EQ, 0xFFFFFFFF, cmd))
     return flt

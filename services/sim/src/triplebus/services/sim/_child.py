@@ -271,6 +271,7 @@ class PolicyRunner:
     ) -> tuple[Done | None, str, str]:
         """Answer the program's calls until it is done; (its Done, worker's kind, message)."""
         learned = {name for name, _ in start.apis}
+        listening = True  # until the program closes its read end (it may still report)
         try:
             write_frame(wfd, self._encode(start), deadline)
             while True:
@@ -278,8 +279,13 @@ class PolicyRunner:
                 match msg:
                     case Done():
                         return msg, "", ""
-                    case Call(api=name, args=args, kwargs=kwargs):
-                        write_frame(wfd, self._answer(api, name, args, kwargs), deadline)
+                    case Call(api=name, args=args, kwargs=kwargs) if listening:
+                        try:
+                            write_frame(wfd, self._answer(api, name, args, kwargs), deadline)
+                        except BrokenPipeError:
+                            # It stopped listening (its time ran out during the call, say);
+                            # its Done may still be on the way.
+                            listening = False
                     case Enter(api=name, args=args, kwargs=kwargs):
                         # Only this job's learned APIs are logged this way; the built-in
                         # calls in the log are the ones the worker itself answered.
@@ -294,7 +300,7 @@ class PolicyRunner:
             if "closed" in str(exc):
                 return None, "", ""  # it died: the exit status says how
             return None, "protocol", f"the policy process broke the protocol: {exc}"
-        except msgspec.DecodeError as exc:
+        except (msgspec.DecodeError, RecursionError) as exc:  # nested past msgspec's depth
             return None, "protocol", f"the policy process sent an invalid frame: {exc}"
 
     def _answer(
@@ -436,7 +442,10 @@ def main() -> None:
         except msgspec.DecodeError as exc:
             reply: Reply = ErrorReply(kind="protocol", message=str(exc))
         else:
-            reply = worker.handle(job)
+            try:
+                reply = worker.handle(job)
+            except Exception as exc:  # a bug here must cost one job, not the worker's worlds
+                reply = ErrorReply(kind="sim", message=f"{type(exc).__name__}: {exc}"[:4000])
         try:
             data = encoder.encode(reply)
         except MemoryError:
