@@ -14,7 +14,7 @@ PACKAGES = [
     "triplebus.schemas", "triplebus.runtime", "triplebus.policy", "triplebus.agents.simplifier",
     "triplebus.agents.solver", "triplebus.agents.summarizer", "triplebus.agents.supervisor",
     "triplebus.services.sim", "triplebus.services.perception", "triplebus.services.library",
-    "triplebus.services.recorder", "triplebus.bench", "triplebus.cli",
+    "triplebus.services.recorder", "triplebus.services.llm", "triplebus.bench", "triplebus.cli",
 ]  # fmt: skip
 
 

@@ -226,6 +226,18 @@ def test_json_schema_mode_sends_response_format(server: ChatServer, backend_for:
 
 
 @pytest.mark.timeout(10)
+def test_json_object_format_sends_the_schema_in_llama_cpp_form(
+    server: ChatServer, backend_for: Any
+) -> None:
+    schema = response_schema("critic")
+    assert schema is not None
+    server.script.append(Reply(body=completion('{"accept": true, "reason": "ok"}')))
+    b, _ = backend_for(json_schema=True, json_format="json_object")
+    b.complete(call(role="critic", response_schema=schema))
+    assert server.seen[0].body["response_format"] == {"type": "json_object", "schema": schema}
+
+
+@pytest.mark.timeout(10)
 def test_schema_not_sent_when_config_disables_it(server: ChatServer, backend_for: Any) -> None:
     b, _ = backend_for(json_schema=False)
     b.complete(call(role="critic", response_schema=response_schema("critic")))

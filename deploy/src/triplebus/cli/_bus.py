@@ -96,16 +96,23 @@ def _peers(args: argparse.Namespace) -> int:
             time.sleep(0.3)
         listed = {r: sorted(i) for r, i in sorted(found.items()) if i and r != "cli"}
         sees = _links(node, args.ns, found, args.wait) if args.links else {}
+        models = _models(node, listed.get("llm", []), args.wait)
         others = sum(len(i) for i in found.values()) - 1
         if args.json:
-            print(
-                json.dumps(
-                    {"nodes": listed, "sees": sees, "others": others} if args.links else listed
-                )
+            out: dict[str, Any] = (
+                {"nodes": listed, "sees": sees, "others": others} if args.links else listed
             )
+            if models and args.links:
+                out["models"] = models
+            elif models:
+                out = {**listed, "models": models}
+            print(json.dumps(out))
         else:
             for role, insts in listed.items():
                 shown = [i if i not in sees else f"{i} (sees {sees[i]}/{others})" for i in insts]
+                if role == "llm":
+                    pairs = zip(shown, insts, strict=True)
+                    shown = [f"{s} ({_model_line(models.get(i))})" for s, i in pairs]
                 print(f"{role:12s} {' '.join(shown)}")
             if not listed:
                 print("no triplebus nodes seen", file=sys.stderr)
@@ -117,6 +124,33 @@ def _peers(args: argparse.Namespace) -> int:
                     file=sys.stderr,
                 )
     return 0
+
+
+def _models(node: Node, instances: list[str], wait: float) -> dict[str, dict[str, Any]]:
+    """What each model service serves and where, asked over the bus (bounded)."""
+    from triplebus.runtime import TriplebusError
+    from triplebus.schemas import ModelInfo, ModelInfoRequest
+
+    out: dict[str, dict[str, Any]] = {}
+    for inst in instances:
+        try:
+            info = node.request(
+                "llm", ModelInfoRequest(header=node.header()), timeout=wait, instance=inst
+            )
+        except TriplebusError as exc:
+            out[inst] = {"error": str(exc)}
+            continue
+        if isinstance(info, ModelInfo):
+            out[inst] = {"model": info.model, "base_url": info.base_url, "engine": info.engine}
+    return out
+
+
+def _model_line(m: dict[str, Any] | None) -> str:
+    if not m:
+        return "model unknown"
+    if "error" in m:
+        return f"no model info: {m['error']}"
+    return f"model {m['model']} at {m['base_url']}"
 
 
 def _links(node: Node, ns: str, found: dict[str, set[str]], wait: float) -> dict[str, int]:

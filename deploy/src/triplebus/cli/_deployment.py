@@ -45,6 +45,8 @@ MODULES: dict[str, str] = {
     "sim": "triplebus.services.sim",
     "perception": "triplebus.services.perception",
     "library": "triplebus.services.library",
+    # A model service before the roles, which may name it (`model.service`) instead of a URL.
+    "llm": "triplebus.services.llm",
     "simplifier": "triplebus.agents.simplifier",
     "solver": "triplebus.agents.solver",
     "summarizer": "triplebus.agents.summarizer",
@@ -68,7 +70,13 @@ class ProcSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
 
 
 def _default_procs() -> list[ProcSpec]:
-    return [ProcSpec(role=r, count=2 if r == "sim" else 1) for r in MODULES if r != "perception"]
+    # Not by default: perception (ground truth is the default) and a model service (it needs
+    # a model file and the engine extra).
+    return [
+        ProcSpec(role=r, count=2 if r == "sim" else 1)
+        for r in MODULES
+        if r not in ("perception", "llm")
+    ]
 
 
 class DeploymentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

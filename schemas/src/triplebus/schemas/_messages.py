@@ -34,6 +34,8 @@ __all__ = [
     "LibraryVersionRequest",
     "Message",
     "ModelConfig",
+    "ModelInfo",
+    "ModelInfoRequest",
     "ObjectObservation",
     "ObjectPose",
     "ObserveRequest",
@@ -175,6 +177,13 @@ class ModelConfig(msgspec.Struct, frozen=True, kw_only=True):
     retries: int = 2
     json_schema: bool = False
     replay_file: str = ""
+    # How `json_schema = true` asks for structured output: OpenAI's `{"type": "json_schema",
+    # "json_schema": {...}}`, or `{"type": "json_object", "schema": {...}}`, the form
+    # llama.cpp's servers accept (they refuse the first with HTTP 500).
+    json_format: Literal["json_schema", "json_object"] = "json_schema"
+    # The instance of a `triplebus-llm` model service to use: its endpoint and model name
+    # are asked over the bus (`ModelInfoRequest`) and replace `base_url` and `model`.
+    service: str = ""
 
 
 class CameraInfo(msgspec.Struct, frozen=True, kw_only=True):
@@ -454,6 +463,23 @@ class LLMExchange(Message, frozen=True, kw_only=True):
     prompt_tokens: int = 0
     completion_tokens: int = 0
     prompt_version: str = ""
+
+
+class ModelInfoRequest(Message, frozen=True, kw_only=True):
+    """Ask a model service (`triplebus-llm`) what it serves and where."""
+
+
+class ModelInfo(Message, frozen=True, kw_only=True):
+    """What a model service serves: its OpenAI-compatible endpoint and the model's name there."""
+
+    instance: str
+    model: str
+    base_url: str
+    model_file: str = ""
+    size_bytes: int = 0
+    architecture: str = ""
+    n_ctx: int = 0
+    engine: str = ""
 
 
 class Event(Message, frozen=True, kw_only=True):

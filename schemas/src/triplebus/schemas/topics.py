@@ -64,6 +64,7 @@ ROLES: Final = (
     "perception",
     "library",
     "recorder",
+    "llm",
     "cli",
 )
 
@@ -85,6 +86,8 @@ RPC: Final[dict[str, tuple[Any, Any]]] = {
         m.RetrieveRequest | m.LibraryAppend | m.LibraryVersionRequest,
         m.RetrieveResult | m.LibraryUpdate | m.LibraryVersion | m.RpcError,
     ),
+    # A model service (`triplebus-llm`): says which model it serves at which endpoint.
+    "llm": (m.ModelInfoRequest, m.ModelInfo | m.RpcError),
 }
 
 

@@ -294,6 +294,8 @@ class LLMClient:
         }
         if call.response_schema is not None:
             params["json_schema"] = slot.cfg.json_schema
+            if slot.cfg.json_schema and slot.cfg.json_format != "json_schema":
+                params["json_format"] = slot.cfg.json_format
         params.update(call.params)
         self._on_exchange(
             ExchangeRecord(

@@ -183,6 +183,11 @@ class OpenAIBackend:
         }
         body.update({k: v for k, v in call.params.items() if k not in _CONFIG_PARAMS})
         if self.cfg.json_schema and call.response_schema is not None:
+            if self.cfg.json_format == "json_object":
+                # llama.cpp's servers constrain decoding with this form (a grammar built from
+                # the schema) and refuse OpenAI's `json_schema` form with HTTP 500.
+                body["response_format"] = {"type": "json_object", "schema": call.response_schema}
+                return body
             body["response_format"] = {
                 "type": "json_schema",
                 "json_schema": {
