@@ -3,15 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from triplebus.policy.learned import check_learned_api, check_learned_demo
 from triplebus.schemas import ApiDef, Demonstration
-from triplebus.services.library import (
-    ApiRejected,
-    DemoRejected,
-    Library,
-    check_api_source,
-    check_demo_code,
-    load_seed,
-)
+from triplebus.services.library import ApiRejected, DemoRejected, Library, load_seed
 
 BUILTINS = [a.name for a in load_seed().apis]
 
@@ -31,7 +25,7 @@ def _api(name: str, source: str) -> ApiDef:
 
 
 def test_good_api_passes_and_lists_what_it_uses() -> None:
-    report = check_api_source("pick_and_place_next_to", PICK_AND_PLACE, BUILTINS, [])
+    report = check_learned_api("pick_and_place_next_to", PICK_AND_PLACE, BUILTINS, [])
     assert report.problems == []
     assert report.apis == ["grab", "get_obj_pose", "move", "gripper_ctrl"]
 
@@ -39,7 +33,7 @@ def test_good_api_passes_and_lists_what_it_uses() -> None:
 def test_api_may_call_learned_apis_by_bare_name() -> None:
     src = "def place_twice(a, b, c):\n    pick_and_place_next_to(a, b, 'left', 0.1)\n" \
           "    pri.pick_and_place_next_to(c, a, 'left', 0.1)\n"  # fmt: skip
-    report = check_api_source("place_twice", src, BUILTINS, ["pick_and_place_next_to"])
+    report = check_learned_api("place_twice", src, BUILTINS, ["pick_and_place_next_to"])
     assert report.problems == []
     assert report.apis == ["pick_and_place_next_to"]
 
@@ -64,14 +58,14 @@ def test_api_may_call_learned_apis_by_bare_name() -> None:
     ],
 )
 def test_unsafe_or_unknown_api_is_refused(name: str, source: str, reason: str) -> None:
-    problems = check_api_source(name, source, BUILTINS, []).problems
+    problems = check_learned_api(name, source, BUILTINS, []).problems
     assert any(reason in p for p in problems), problems
 
 
 def test_demo_code_check() -> None:
-    ok = check_demo_code("pri.grab('red_block')\npri.reset_robot()", BUILTINS, [])
+    ok = check_learned_demo("pri.grab('red_block')\npri.reset_robot()", BUILTINS, [])
     assert ok.problems == [] and ok.apis == ["grab", "reset_robot"]
-    bad = check_demo_code("import os\nos.remove('x')", BUILTINS, [])
+    bad = check_learned_demo("import os\nos.remove('x')", BUILTINS, [])
     assert bad.problems
 
 
@@ -114,3 +108,41 @@ def test_demo_with_unknown_api_is_refused_but_may_use_the_api_appended_with_it(
     assert "api:pick_and_place_next_to" in change.added
     new = hash_lib.get_demo(change.added[1].removeprefix("demo:"))
     assert new.apis == ["pick_and_place_next_to"] and new.source == "learned"
+
+
+# Skills a model might propose, using every builtin the sandbox allows (divmod, pow, iter,
+# next and chr among them: one allow-list passed them and the other did not) and a few that
+# must be refused.
+AGREEMENT = [
+    "def quotient_move(d):\n    q, r = divmod(d, 2)\n    p, o = pri.get_current_pose()\n"
+    "    pri.move(p + np.array([0.0, 0.0, q]), o)",
+    "def squared_move(d):\n    p, o = pri.get_current_pose()\n    pri.move(p + pow(d, 2), o)",
+    "def first_grab(names):\n    it = iter(names)\n    pri.grab(next(it))",
+    "def letter_grab(c):\n    pri.grab(chr(ord(c)) + '_block')",
+    "def rounded_move(d):\n    p, o = pri.get_current_pose()\n"
+    "    pri.move(p + round(abs(d), 3), o)",
+    "def cumulative_move(d):\n    s = np.array([d, d, 0.0]).cumsum()\n"
+    "    p, o = pri.get_current_pose()\n    pri.move(p + s, o)",
+    "def computed(d):\n    [pri.grab][0]('red_block')",
+    "def no_api(d):\n    return d + 1",
+    "def grab(name):\n    pri.grab(name)",
+    "def sneaky(d):\n    __import__('os')\n    pri.reset_robot()",
+]
+
+
+@pytest.mark.parametrize("source", AGREEMENT, ids=[s.split("(")[0][4:] for s in AGREEMENT])
+def test_a_skill_the_supervisor_accepts_is_one_the_library_accepts(
+    hash_lib: Library, source: str
+) -> None:
+    name = source.split("(")[0][4:]
+    # the supervisor's static step, as `_verify` runs it before paying for a re-execution
+    supervisor_ok = not check_learned_api(name, source, BUILTINS, []).problems
+    try:
+        hash_lib.append(api=_api(name, source))
+    except ApiRejected:
+        library_ok = False
+    else:
+        library_ok = True
+    assert library_ok == supervisor_ok
+    expected = name not in {"computed", "no_api", "grab", "sneaky"}
+    assert supervisor_ok == expected, check_learned_api(name, source, BUILTINS, []).problems

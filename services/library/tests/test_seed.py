@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from triplebus.policy import check as codecheck
-from triplebus.services.library import SEED_FAMILIES, check_demo_code, load_seed
+from triplebus.policy.learned import check_learned_demo
+from triplebus.services.library import SEED_FAMILIES, load_seed
 
 # LDIP's primitives. The encapsulated APIs (move_gripper_orientation, stack_object_on_object,
 # pick_and_place_next_to) are not seeded: the Summary stage has to learn them.
@@ -32,7 +33,7 @@ def test_seed_demos_are_distinct_and_pass_both_checks() -> None:
     for d in seed.demos:
         assert d.task and d.thought and d.code and d.source == "seed"
         assert set(d.apis) <= BUILTINS and d.apis, d.id
-        assert check_demo_code(d.code, BUILTINS, ()).problems == [], d.id
+        assert check_learned_demo(d.code, BUILTINS, ()).problems == [], d.id
         assert codecheck.check_code(d.code, api_names=BUILTINS) == [], d.id
 
 

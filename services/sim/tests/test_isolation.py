@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from triplebus.policy._wire import Start
+from triplebus.policy.wire import Start
 from triplebus.services.sim import Sandbox
 from triplebus.services.sim._child import PolicyRunner
 from triplebus.services.sim._isolation import SANDBOX_UID
@@ -325,7 +325,7 @@ def test_unsafe_switch_is_reported_in_every_result() -> None:
 
 NON_ROOT = """
 import json
-from triplebus.policy._wire import Start
+from triplebus.policy.wire import Start
 from triplebus.services.sim._child import PolicyRunner
 runner = PolicyRunner(2048, unsafe=False)
 runner.start()

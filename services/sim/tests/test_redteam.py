@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
-from triplebus.policy._wire import Start
+from triplebus.policy.wire import Start
 from triplebus.schemas import ApiDef
 from triplebus.services.sim import Sandbox, SimWorld
 from triplebus.services.sim._api import RobotAPI
@@ -157,7 +157,7 @@ def test_seccomp_alone_stops_a_program_signalling_host_processes(
             PIPES
             + f"""
             import msgspec
-            from triplebus.policy._wire import Call, read_frame, write_frame
+            from triplebus.policy.wire import Call, read_frame, write_frame
             probe("own", lambda: raw_fcntl(rfd, (1 << 32) | 8, {victim.pid}))
             probe("sig", lambda: raw_fcntl(rfd, (1 << 32) | 10, 9))  # SIGKILL
             probe("async", lambda: fcntl.fcntl(rfd, fcntl.F_SETFL,
@@ -189,7 +189,7 @@ def test_a_deeply_nested_frame_does_not_kill_the_worker(box: Sandbox) -> None:
         + _dedent(
             PIPES
             + """
-        from triplebus.policy._wire import read_frame, write_frame
+        from triplebus.policy.wire import read_frame, write_frame
         depth = 200000
         write_frame(wfd, b'{"type":"call","api":"say","args":[' + b"[" * depth + b"]" * depth
                     + b'],"kwargs":{}}')
@@ -449,7 +449,7 @@ def test_a_program_cannot_signal_the_zygote_through_sigio(runner: PolicyRunner) 
         PIPES
         + """
         import signal, msgspec
-        from triplebus.policy._wire import Call, read_frame, write_frame
+        from triplebus.policy.wire import Call, read_frame, write_frame
         probe("setown", lambda: fcntl.fcntl(rfd, fcntl.F_SETOWN, 1))
         probe("setsig", lambda: fcntl.fcntl(rfd, 10, signal.SIGINT))  # F_SETSIG
         probe("async", lambda: fcntl.fcntl(rfd, fcntl.F_SETFL,
@@ -525,7 +525,7 @@ def test_the_worker_refuses_a_broken_protocol(runner: PolicyRunner, frames: str,
         runner,
         PIPES
         + "import struct, time, msgspec\n"
-        + "from triplebus.policy._wire import Done, write_frame\n"
+        + "from triplebus.policy.wire import Done, write_frame\n"
         + frames
         + "\ntime.sleep(5)\n",
         timeout_s=2,
@@ -559,7 +559,7 @@ def test_frames_after_done_are_ignored(runner: PolicyRunner) -> None:
         PIPES
         + """
         import msgspec, time
-        from triplebus.policy._wire import Call, Done, write_frame
+        from triplebus.policy.wire import Call, Done, write_frame
         write_frame(wfd, msgspec.json.encode(Done(ok=True, printed="done")))
         for i in range(100):
             write_frame(wfd, msgspec.json.encode(Call(api="say", args=["x"], kwargs={})))

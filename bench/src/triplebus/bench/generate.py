@@ -673,8 +673,7 @@ def generate_suite(
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    from triplebus.services.sim import SandboxPool
-    from triplebus.services.sim._scene import load_scene
+    from triplebus.services.sim import SandboxPool, load_scene
     from triplebus.services.sim.reground import goal_to_ldip
 
     if vocab not in _VOCABS:

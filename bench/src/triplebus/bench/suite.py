@@ -93,7 +93,7 @@ def load_suite(
             later call needs them); default every task.
         on_progress: `(done, total)` while re-grounding.
     """
-    from triplebus.services.sim._scene import load_scene
+    from triplebus.services.sim import load_scene
     from triplebus.services.sim.reground import load_ldip
 
     path = Path(path)
@@ -194,8 +194,7 @@ def _reground(
     """Execute the reference codes of `indices` from a reset scene each (as
     `triplebus.services.sim.reground` does) and store the reached goals in `data`."""
     from triplebus.policy.scoring import goal_from_state, state_error
-    from triplebus.services.sim import SandboxPool
-    from triplebus.services.sim._scene import load_scene
+    from triplebus.services.sim import SandboxPool, load_scene
 
     blocks = [o.name for o in load_scene(scene).blocks]
     lock = threading.Lock()

@@ -38,8 +38,7 @@ from collections.abc import Callable
 from typing import Any
 
 import msgspec
-from triplebus.runtime import BusConfig, Node, NodeConfig
-from triplebus.runtime._node import _each_sample
+from triplebus.runtime import BusConfig, Node, NodeConfig, each_sample
 from triplebus.schemas import Event, Header, topics
 
 __all__ = ["run_bench"]
@@ -98,7 +97,7 @@ class _RawSub:
         # The runtime's own drain loop, so raw and typed receive the same way.
         chan = self._sub.handler
         self._thread = threading.Thread(
-            target=_each_sample(fn), args=(chan.recv, chan.try_recv), name=f"raw:{key}", daemon=True
+            target=each_sample(fn), args=(chan.recv, chan.try_recv), name=f"raw:{key}", daemon=True
         )
         self._thread.start()
 

@@ -4,7 +4,7 @@
   return kinds, direction words, the pose offset);
 - `triplebus.policy.names`: the builtins and `np`/`math` members a program may name;
 - `triplebus.policy.check`: the static allow-list check every component runs on policy code;
-- the policy process (`_process`, `_zygote`, `_facade`, `_wire`): how one program runs in a
+- the policy process (`_process`, `_zygote`, `_facade`, `wire`): how one program runs in a
   process of its own, with facades instead of modules, talking to the robot over a pipe.
 
 Importing this package imports nothing else: the policy process loads its modules inside a

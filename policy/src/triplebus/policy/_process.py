@@ -31,7 +31,8 @@ from triplebus.policy._facade import (
     policy_array,
     safe_builtins,
 )
-from triplebus.policy._wire import (
+from triplebus.policy.api import API_RETURNS, BUILTIN_API_NAMES
+from triplebus.policy.wire import (
     Call,
     Done,
     Enter,
@@ -41,7 +42,6 @@ from triplebus.policy._wire import (
     read_frame,
     write_frame,
 )
-from triplebus.policy.api import API_RETURNS, BUILTIN_API_NAMES
 
 __all__ = ["MAX_START_FRAME", "POLICY_FILE", "CpuLimit", "RobotError", "WallTimeout", "run"]
 

@@ -14,7 +14,7 @@ from triplebus.runtime._config import (
     zenoh_config,
 )
 from triplebus.runtime._fake import FakeBus, FakeNetwork, key_matches
-from triplebus.runtime._node import Node, NodeStats, TypedPublisher
+from triplebus.runtime._node import Node, NodeStats, TypedPublisher, each_sample
 from triplebus.runtime._signals import SignalStop, stop_on_signals
 from triplebus.runtime.errors import (
     BusError,
@@ -55,6 +55,7 @@ __all__ = [
     "TriplebusError",
     "TypedPublisher",
     "default_instance",
+    "each_sample",
     "key_matches",
     "load_config",
     "stop_on_signals",

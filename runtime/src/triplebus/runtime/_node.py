@@ -48,7 +48,7 @@ from triplebus.runtime.errors import (
 from triplebus.schemas import Event, Header, Message, Status, schema_name, topics
 from triplebus.schemas.topics import Topic
 
-__all__ = ["Node", "NodeStats", "TypedPublisher"]
+__all__ = ["Node", "NodeStats", "TypedPublisher", "each_sample"]
 
 log = logging.getLogger("triplebus.node")
 
@@ -109,8 +109,9 @@ class _Sub:
             self._thread.join(_JOIN_TIMEOUT_S)
 
 
-def _each_sample(on_sample: Callable[[Any], None]) -> _Loop:
-    """A subscription loop that hands every sample to `on_sample`."""
+def each_sample(on_sample: Callable[[Any], None]) -> _Loop:
+    """A subscription loop that hands every sample to `on_sample` (for a FIFO handler's
+    `recv`/`try_recv`; raw consumers such as `triplebus bench bus` use it too)."""
     import zenoh
 
     def loop(recv: Callable[[], Any], try_recv: Callable[[], Any]) -> None:
@@ -319,7 +320,7 @@ class Node:
             self._session.liveliness().declare_subscriber(
                 alive_key, history=True, handler=zenoh.handlers.FifoChannel(4096)
             ),
-            _each_sample(self._on_liveliness_sample),
+            each_sample(self._on_liveliness_sample),
         )
         self._heartbeat: threading.Thread | None = None
         if config.heartbeat_s > 0:
@@ -536,7 +537,7 @@ class Node:
                 else:
                     handle(sample)
 
-        return self._add_sub(key, _each_sample(handle) if poll_s <= 0 else polling)
+        return self._add_sub(key, each_sample(handle) if poll_s <= 0 else polling)
 
     def _declare(self, key: str, loop: _Loop) -> _Sub:
         import zenoh
@@ -686,7 +687,7 @@ class Node:
                     return
                 self._pending.resolve(reply)
 
-            self._reply_subs[role] = self._declare(topic.key, _each_sample(on_sample))
+            self._reply_subs[role] = self._declare(topic.key, each_sample(on_sample))
 
     def request(
         self,

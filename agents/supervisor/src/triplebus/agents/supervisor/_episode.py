@@ -13,7 +13,7 @@ from collections import defaultdict
 from typing import Any, Literal
 
 import msgspec
-from triplebus.policy.check import check_api_source, check_code
+from triplebus.policy.learned import check_learned_api, check_learned_demo
 from triplebus.policy.scoring import goal_from_state, state_error
 from triplebus.runtime import Bus, NodeConfig, RequestError, RequestTimeout, TriplebusError
 from triplebus.runtime.llm import BUILTIN_APIS
@@ -451,8 +451,10 @@ class Supervisor:
         checks["new_name"] = new_name
         if not new_name:
             reasons.append(f"an API named {api.name!r} exists already")
-        v_api = check_api_source(api.name, api.source, api_names=known)
-        v_demo = check_code(demo.code, api_names=[*known, api.name])
+        learned = [a.name for a in apis]
+        # The library checks a proposal with the same function before it appends it.
+        v_api = check_learned_api(api.name, api.source, self._builtin, learned).problems
+        v_demo = check_learned_demo(demo.code, [*known, api.name], [*learned, api.name]).problems
         checks["static"] = not v_api and not v_demo
         reasons += [f"api {v}" for v in v_api] + [f"demo {v}" for v in v_demo]
         checks["uses_api"] = f"{api.name}(" in demo.code

@@ -10,12 +10,6 @@
 """
 
 from triplebus.services.library._bench import bench_retrieval, synthetic_tasks
-from triplebus.services.library._check import (
-    CallReport,
-    check_api_source,
-    check_demo_code,
-    used_apis,
-)
 from triplebus.services.library._config import LibraryConfig
 from triplebus.services.library._embed import (
     MINILM_NAME,
@@ -46,7 +40,6 @@ __all__ = [
     "SEED_FAMILIES",
     "ApiRejected",
     "BadRequest",
-    "CallReport",
     "Change",
     "DemoRejected",
     "DuplicateDemo",
@@ -67,13 +60,10 @@ __all__ = [
     "UnknownDemo",
     "bench_retrieval",
     "build_handler",
-    "check_api_source",
-    "check_demo_code",
     "default_embedder",
     "load_seed",
     "main",
     "make_embedder",
     "open_library",
     "synthetic_tasks",
-    "used_apis",
 ]

@@ -28,9 +28,8 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from triplebus.policy import check as codecheck
+from triplebus.policy.learned import check_learned_api, check_learned_demo
 from triplebus.schemas import ApiDef, Demonstration
-from triplebus.services.library._check import check_api_source, check_demo_code
 from triplebus.services.library._embed import Embedder
 from triplebus.services.library._errors import (
     ApiRejected,
@@ -61,15 +60,8 @@ class Hit:
 
 
 def _api_problems(api: ApiDef, builtin: list[str], learned: list[str]) -> list[str]:
-    """Our provenance check plus the runtime's allow-list check (the one the sandbox applies)."""
-    names = [*builtin, *learned]
-    ours = check_api_source(api.name, api.source, builtin, learned).problems
-    theirs = codecheck.check_api_source(api.name, api.source, api_names=names)
-    return _merge_problems(ours, [str(v) for v in theirs])
-
-
-def _merge_problems(ours: list[str], theirs: list[str]) -> list[str]:
-    return ours + [p for p in theirs if p not in ours]
+    """The one check of learned APIs (`triplebus.policy.learned`), as the supervisor runs it."""
+    return check_learned_api(api.name, api.source, builtin, learned).problems
 
 
 class Library:
@@ -307,9 +299,9 @@ class Library:
     ) -> Change:
         """Append a learned API and/or a demonstration as one new version.
 
-        The API is checked statically (`_check.check_api_source` for provenance, plus
-        `triplebus.policy.check`, the sandbox's allow-list); the demonstration's code may
-        call the library's APIs and the new one.
+        The API and the demonstration are checked statically by `triplebus.policy.learned`
+        (the sandbox's allow-list and provenance, as the supervisor checks them); the
+        demonstration's code may call the library's APIs and the new one.
         A demonstration with an empty id gets `learned-<version>`; its `apis` are derived from
         its code when empty. With `delete_similar`, demonstrations more similar than the
         threshold are deleted (module docstring).
@@ -394,11 +386,8 @@ class Library:
             (d.task, d.code) == (demo.task.strip(), demo.code) for d in self._demos
         ):
             return None  # a retry of an append that was given no id
-        report = check_demo_code(demo.code, [*builtin, *learned], learned)
-        theirs = codecheck.check_code(
-            demo.code, api_names=[*builtin, *learned], extra_names=learned
-        )
-        problems = _merge_problems(report.problems, [str(v) for v in theirs])
+        report = check_learned_demo(demo.code, [*builtin, *learned], learned)
+        problems = report.problems
         if problems:
             raise DemoRejected(demo.id or "(new)", problems)
         demo_id = demo.id or f"learned-{self._version + 1}"

@@ -7,8 +7,9 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
+from triplebus.policy.api import builtin_api_defs
+from triplebus.policy.learned import used_apis
 from triplebus.schemas import ApiDef, Demonstration
-from triplebus.services.library._check import used_apis
 
 __all__ = ["SEED_FAMILIES", "Seed", "load_seed"]
 
@@ -43,33 +44,16 @@ def _read() -> dict[str, Any]:
     return tomllib.loads(text)
 
 
-def _runtime_docs() -> dict[str, ApiDef]:
-    """The solver prompt's API docs (`triplebus.runtime.llm._api_docs`), when importable.
-
-    Using them keeps the library's API table word for word what the prompts describe; the
-    seed file's own docs are the fallback for a runtime without them.
-    """
-    try:
-        from triplebus.runtime.llm import _api_docs
-    except ImportError:
-        return {}
-    return {a.name: a for a in (*_api_docs.BUILTIN_APIS, *_api_docs.ENCAPSULATED_APIS)}
-
-
 def load_seed() -> Seed:
     """Parse the packaged seed; each demonstration's `apis` is derived from its code.
 
     The built-in API *names* come from the seed file: LDIP's primitives only, so the
     encapsulated ones (`move_gripper_orientation`, ...) stay learnable by the Summary stage;
-    signatures and docs come from the runtime's prompt docs where those define the name.
+    their signatures and docs are the robot API's own (`triplebus.policy.api`).
     """
     raw = _read()
-    docs = _runtime_docs()
-    apis = []
-    for a in raw["api"]:
-        ref = docs.get(a["name"])
-        signature, doc = (ref.signature, ref.doc) if ref else (a["signature"], a["doc"])
-        apis.append(ApiDef(name=a["name"], signature=signature, doc=doc, builtin=True))
+    table = {a.name: a for a in builtin_api_defs()}
+    apis = [table[a["name"]] for a in raw["api"]]
     names = [a.name for a in apis]
     demos: list[Demonstration] = []
     families: dict[str, str] = {}

@@ -103,8 +103,7 @@ def run_bench(scenes: int = 100, width: int = 640, height: int = 480, out: Path 
     Raises:
         ImportError: the sim package (pybullet) is not installed.
     """
-    from triplebus.services.sim._scene import load_scene
-    from triplebus.services.sim._world import SimWorld
+    from triplebus.services.sim import SimWorld, load_scene
 
     p = PerceptionParams()
     base = load_scene("observable")

@@ -22,8 +22,7 @@ def _perceive(args: argparse.Namespace) -> int:
     import cv2
     from triplebus.services.perception._draw import annotate
     from triplebus.services.perception._perceive import perceive
-    from triplebus.services.sim._scene import load_scene
-    from triplebus.services.sim._world import SimWorld
+    from triplebus.services.sim import SimWorld, load_scene
 
     world = SimWorld(load_scene(args.scene))
     try:

@@ -145,14 +145,14 @@ class RobotAPI:
     # --- the API -------------------------------------------------------------------------
 
     @_api
-    def gripper_ctrl(self, command: str) -> None:
+    def gripper_ctrl(self, state: str) -> None:
         """Open or close the gripper, then hold ~1 s (sim time)."""
-        if command not in ("open", "close"):
+        if state not in ("open", "close"):
             raise ApiUsageError(
                 "gripper_ctrl", API_DOCS["gripper_ctrl"][0],
-                f"pri.gripper_ctrl: command must be 'open' or 'close', got {command!r}",
+                f"pri.gripper_ctrl: state must be 'open' or 'close', got {state!r}",
             )  # fmt: skip
-        self._world.set_gripper(command)
+        self._world.set_gripper(state)
 
     @_api
     def move(self, position: Any, quaternion: Any) -> None:

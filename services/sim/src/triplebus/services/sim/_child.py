@@ -34,7 +34,8 @@ from typing import Any
 
 import msgspec
 import numpy as np
-from triplebus.policy._wire import (
+from triplebus.policy.api import BUILTIN_API_NAMES
+from triplebus.policy.wire import (
     Call,
     Done,
     Enter,
@@ -46,7 +47,6 @@ from triplebus.policy._wire import (
     read_frame_before,
     write_frame,
 )
-from triplebus.policy.api import BUILTIN_API_NAMES
 from triplebus.services.sim._api import RobotAPI
 from triplebus.services.sim._errors import SimError
 from triplebus.services.sim._isolation import zygote_command

@@ -209,7 +209,7 @@ def preflight(
             ):
                 return (
                     "api_usage",
-                    f"pri.gripper_ctrl: command must be 'open' or 'close', got {first.value!r}",
+                    f"pri.gripper_ctrl: state must be 'open' or 'close', got {first.value!r}",
                     node.lineno,
                 )
     return None

@@ -1,21 +1,19 @@
-"""Static checks of learned API source and demonstration code.
+"""What a learned API and its demonstration must be, for everyone who checks one.
 
-What the library accepts (DESIGN: a learned API is "a Python function built only from existing
-APIs"):
+The supervisor (before it verifies a proposal by re-execution), the library (before it
+appends one) and the sim (before it runs one) all call these, so a skill accepted in one place
+is accepted in all. Two kinds of rule, in one report:
 
-- an API is exactly one top-level ``def <name>(...)`` whose name is a fresh identifier (no clash
-  with a built-in or an already learned API), with no imports, nested functions or classes,
-  ``global``/``nonlocal``, dunder names, or dangerous built-ins;
-- every call in it resolves to an existing API (``pri.<api>`` for any, or the bare name of a
-  learned one), a harmless Python built-in, a numpy function (``np.…``, minus file I/O), or a
-  common method of a value (``pos.copy()``, ``d.items()``); anything else cannot be verified
-  and is refused;
-- it calls at least one existing API (otherwise it is not built from them) and not itself.
+- the sandbox's allow-list (`triplebus.policy.check`): what any policy code may name;
+- provenance (DESIGN: a learned API is "a Python function built only from existing APIs"): an
+  API is exactly one top-level `def <name>(...)` under a fresh identifier (not a primitive,
+  not a Python built-in or a provided name), with no imports, nested functions or classes,
+  `global`/`nonlocal`; every call in it goes to an existing API (`pri.<api>`, or the bare name
+  of a learned one), an allowed builtin, an `np`/`math` member, or a method of a value; no
+  call of a computed callee; it calls at least one existing API and not itself.
 
 Demonstration code follows the same call rules at module level (it may use the API appended
-with it). These checks are about provenance, not sandboxing: the simulator's executor is what
-contains code at run time. The library adds `triplebus.policy.check`'s allow-list verdict
-(the sandbox's own check) to these.
+with it).
 """
 
 from __future__ import annotations
@@ -26,38 +24,13 @@ import keyword
 from collections.abc import Collection
 from dataclasses import dataclass, field
 
-__all__ = ["CallReport", "check_api_source", "check_demo_code", "used_apis"]
+from triplebus.policy import check
+from triplebus.policy.api import BUILTIN_API_NAMES, ENCAPSULATED_API_NAMES
+from triplebus.policy.names import SAFE_BUILTIN_NAMES
 
-_SAFE_BUILTINS = frozenset(
-    {
-        "abs", "all", "any", "bool", "dict", "enumerate", "filter", "float", "int", "isinstance",
-        "len", "list", "map", "max", "min", "print", "range", "reversed", "round", "set",
-        "sorted", "str", "sum", "tuple", "zip", "ValueError", "RuntimeError",
-    }
-)  # fmt: skip
-_FORBIDDEN_NAMES = frozenset(
-    {
-        "eval", "exec", "compile", "open", "__import__", "getattr", "setattr", "delattr",
-        "globals", "locals", "vars", "input", "breakpoint", "exit", "quit", "memoryview",
-        "type", "object", "super", "help", "dir", "id", "classmethod", "staticmethod",
-    }
-)  # fmt: skip
-_SAFE_METHODS = frozenset(
-    {
-        "copy", "append", "extend", "insert", "pop", "items", "keys", "values", "get", "index",
-        "count", "sort", "tolist", "lower", "upper", "strip", "split", "join", "format",
-        "startswith", "endswith", "replace", "astype", "flatten", "reshape", "dot", "sum",
-        "mean", "min", "max", "argmin", "argmax", "item",
-    }
-)  # fmt: skip
-_NUMPY_FORBIDDEN = frozenset(
-    {
-        "load", "save", "savez", "savez_compressed", "savetxt", "loadtxt", "genfromtxt",
-        "fromfile", "tofile", "memmap", "ctypeslib", "lib", "f2py", "testing", "distutils",
-        "DataSource", "fromregex",
-    }
-)  # fmt: skip
-_NUMPY = ("np", "numpy")
+__all__ = ["CallReport", "check_learned_api", "check_learned_demo", "used_apis"]
+
+_NUMPY = ("np", "numpy", "math")
 
 
 @dataclass
@@ -121,17 +94,6 @@ class _Visitor(ast.NodeVisitor):
             self._bad(node, "decorators are not allowed")
         self.generic_visit(node)
 
-    def visit_Name(self, node: ast.Name) -> None:
-        if node.id.startswith("__"):
-            self._bad(node, f"dunder name {node.id!r} is not allowed")
-        elif node.id in _FORBIDDEN_NAMES:
-            self._bad(node, f"built-in {node.id!r} is not allowed")
-
-    def visit_Attribute(self, node: ast.Attribute) -> None:
-        if node.attr.startswith("_"):
-            self._bad(node, f"private attribute {node.attr!r} is not allowed")
-        self.generic_visit(node)
-
     def visit_Call(self, node: ast.Call) -> None:
         self._check_callee(node)
         self.generic_visit(node)
@@ -144,16 +106,16 @@ class _Visitor(ast.NodeVisitor):
                 self._bad(node, f"{name!r} calls itself")
             elif name in self.learned:
                 self._use(name)
-            elif name in _SAFE_BUILTINS:
+            elif name in SAFE_BUILTIN_NAMES:
                 pass
-            elif name in _FORBIDDEN_NAMES:
-                pass  # reported by visit_Name
             elif name == "pri" or name in _NUMPY:
                 self._bad(node, f"{name!r} is not callable")
             else:
                 self._bad(node, f"call of unknown function {name!r}")
             return
         chain = _attr_chain(func)
+        if chain is None and isinstance(func, ast.Attribute):
+            return  # a method of a computed value (`np.array(v).sum()`): not an API call
         if chain is None:
             # e.g. f()(), xs[0](): the callee is computed, so we cannot say what runs.
             self._bad(node, "call of a computed callee cannot be verified")
@@ -167,13 +129,7 @@ class _Visitor(ast.NodeVisitor):
                 self._use(api)
             else:
                 self._bad(node, f"pri.{api} is not an existing API")
-        elif head in _NUMPY:
-            if any(p in _NUMPY_FORBIDDEN for p in rest):
-                self._bad(node, f"{'.'.join(chain)} (file or low-level access) is not allowed")
-        elif chain[-1] in _SAFE_METHODS:
-            pass
-        else:
-            self._bad(node, f"call of {'.'.join(chain)}() cannot be verified")
+        # `np`/`math` members and methods of values: the allow-list says which may be used.
 
 
 def _parse(source: str) -> tuple[ast.Module | None, list[str]]:
@@ -183,7 +139,7 @@ def _parse(source: str) -> tuple[ast.Module | None, list[str]]:
         return None, [f"line {exc.lineno}: syntax error: {exc.msg}"]
 
 
-def check_api_source(
+def check_learned_api(
     name: str, source: str, builtin_names: Collection[str], learned_names: Collection[str]
 ) -> CallReport:
     """Check that `source` is one safe `def name(...)` built only from existing APIs.
@@ -191,19 +147,20 @@ def check_api_source(
     Args:
         name: the API's declared name.
         source: its Python source.
-        builtin_names: names of the simulator's built-in APIs.
+        builtin_names: names of the built-in APIs it may call.
         learned_names: names of APIs already learned (excluding `name` itself).
 
     Returns:
-        The report; `problems` is empty when the API is acceptable.
+        The report; `problems` (allow-list and provenance) is empty when it is acceptable.
     """
     report = CallReport()
     if not name.isidentifier() or keyword.iskeyword(name):
         report.problems.append(f"{name!r} is not a valid Python identifier")
-    if name in builtin_names:
+    if name in BUILTIN_API_NAMES - ENCAPSULATED_API_NAMES:
         report.problems.append(f"{name!r} is a built-in API and cannot be redefined")
     if hasattr(builtins, name) or name in _NUMPY or name == "pri":
         report.problems.append(f"{name!r} would shadow a Python built-in or a provided name")
+    allowed = check.check_api_source(name, source, api_names=[*builtin_names, *learned_names])
     tree, syntax = _parse(source)
     if tree is None:
         report.problems += syntax
@@ -224,10 +181,11 @@ def check_api_source(
     report.apis = visitor.report.apis
     if not report.apis:
         report.problems.append("it calls no existing API, so it is not built from them")
+    report.problems += [str(v) for v in allowed if str(v) not in report.problems]
     return report
 
 
-def check_demo_code(
+def check_learned_demo(
     code: str, api_names: Collection[str], learned_names: Collection[str]
 ) -> CallReport:
     """Check that demonstration `code` calls only the given APIs (and harmless Python).
@@ -238,8 +196,9 @@ def check_demo_code(
         learned_names: APIs it may also call by bare name.
 
     Returns:
-        The report; `problems` is empty when the code is acceptable.
+        The report; `problems` (allow-list and provenance) is empty when it is acceptable.
     """
+    allowed = check.check_code(code, api_names=api_names, extra_names=learned_names)
     tree, syntax = _parse(code)
     if tree is None:
         return CallReport(problems=syntax)
@@ -247,9 +206,15 @@ def check_demo_code(
     visitor.visit(tree)
     if not visitor.report.apis:
         visitor.report.problems.append("it calls no API")
+    visitor.report.problems += [str(v) for v in allowed]
     return visitor.report
 
 
 def used_apis(code: str, api_names: Collection[str], learned_names: Collection[str]) -> list[str]:
     """The APIs `code` calls, in order of first use (empty if it does not parse)."""
-    return check_demo_code(code, api_names, learned_names).apis
+    tree, _ = _parse(code)
+    if tree is None:
+        return []
+    visitor = _Visitor(api_names, learned_names, self_name="")
+    visitor.visit(tree)
+    return visitor.report.apis
