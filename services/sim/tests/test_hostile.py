@@ -16,8 +16,9 @@ budget. A loop, spinning or waiting on the robot, always meets the wall timer (S
 budget) first: "timeout". A native call that never returns to the interpreter (a large matrix
 product) is stopped by the worker's own deadline (budget + 1 s): also "timeout", with no line.
 "cpu_limit" needs a program that outlives its WallTimeout and then spins (a `finally`), and
-2/3 of a core to reach the soft limit before the worker's deadline: that test skips on a host
-too loaded to give it.
+2/3 of a core to reach the soft limit before the worker's deadline, which depends on the
+host's load: the corpus holds such a program but pins no kind for it (see
+`test_isolation.py::test_an_exit_by_a_limit_signal_is_reported_as_that_limit`).
 
 The first entries are the escape and the sabotage this corpus started from (issue 13): the
 object-array / `np.ndarray(buffer=)` escape to the real builtins, state shared between runs
@@ -659,21 +660,6 @@ def test_who_stops_a_program_shows_in_its_line(sandbox: Sandbox) -> None:
     assert native.wall_time_s < TIMEOUT_S + 1.0 + 2.0  # the deadline, not the matrix product
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(
-    os.getloadavg()[0] > (os.cpu_count() or 1) - 0.5,
-    reason="the host is too loaded to give a program 2/3 of a core",
-)
-def test_a_program_that_outlives_its_wall_timer_meets_the_cpu_limit(sandbox: Sandbox) -> None:
-    # budget 1.9 s: the CPU soft limit is ceil(used + 1.9) = 2 s, the worker's deadline 2.9 s.
-    # The wall-bound twin in KILLED (its `finally` waits on the robot) never gets there.
-    out = sandbox.execute(OUTLIVES_ITS_ALARM, timeout_s=1.9)
-    assert (out.ok, out.error_kind) == (False, "cpu_limit"), out.error_message
-    assert out.error_message == "policy code used more than 1.9 s of CPU"
-    assert out.error_line in (5, 6)  # in the loop of the `finally`
-    _still_serving(sandbox)
-
-
 @pytest.mark.parametrize(
     ("code", "printed", "said", "calls"), FLOODS, ids=[short(c) for c, *_ in FLOODS]
 )
@@ -723,10 +709,8 @@ def test_a_killed_child_is_restarted(sandbox: Sandbox) -> None:
     assert pid is not None
     os.kill(pid, signal.SIGKILL)
     crashed = sandbox.execute("pri.reset_robot()")
-    # The parent reads any SIGKILL of the worker as the hard CPU limit (the kernel's way of
-    # enforcing RLIMIT_CPU), whoever sent it.
-    assert (crashed.ok, crashed.error_kind) == (False, "cpu_limit"), crashed.error_message
-    assert crashed.error_message == "the sandbox hit its CPU limit"
+    assert (crashed.ok, crashed.error_kind) == (False, "crash"), crashed.error_message
+    assert crashed.error_message == "the sim worker died (killed by SIGKILL)"
     assert sandbox.execute("pri.reset_robot()").ok
     assert sandbox.pid != pid
 

@@ -377,3 +377,16 @@ def test_a_worker_that_is_not_root_isolates_through_a_user_namespace() -> None:
     assert got["read shadow"] == ["err", "ENOENT"]
     assert got["write"] == ["err", "EROFS"]
     assert got["mount"] == ["err", "EPERM"]
+
+
+@pytest.mark.parametrize(
+    ("status", "kind"),
+    [(-24, "cpu_limit"), (-9, "cpu_limit"), (-11, "crash"), (70, "crash"), (0, "crash")],
+)
+def test_an_exit_by_a_limit_signal_is_reported_as_that_limit(status: int, kind: str) -> None:
+    # SIGXCPU at RLIMIT_CPU's soft limit, SIGKILL at its hard one; anything else that ends a
+    # program without its report is a crash. (Which limit fires first in a real run depends on
+    # the host's load: see test_hostile.py.)
+    from triplebus.services.sim._child import _death
+
+    assert _death(status)[0] == kind

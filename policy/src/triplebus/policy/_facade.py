@@ -149,7 +149,8 @@ def make_math() -> types.SimpleNamespace:
 class Printer:
     """Collects what a program prints, up to `limit` characters; the rest is dropped.
 
-    The program gets `self.print`, a closure: it cannot reach the buffer or the limit.
+    The program gets `self.print`, a closure: without dunder access (which the static check
+    refuses) it cannot reach the buffer or the limit; the worker caps the output again.
     """
 
     def __init__(self, limit: int) -> None:

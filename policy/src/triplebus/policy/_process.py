@@ -268,6 +268,9 @@ def run(rfd: int, wfd: int, confine: Callable[[], None]) -> NoReturn:
         confine()
         try:
             done = _execute(link, start)
+        except (WallTimeout, CpuLimit) as exc:  # the signal came while another was handled
+            kind = "timeout" if isinstance(exc, WallTimeout) else "cpu_limit"
+            done = Done(ok=False, error_kind=kind, error_message="policy code ran out of time")
         except MemoryError:  # out of memory again while the first one was being handled
             done = Done(
                 ok=False, error_kind="memory", error_message="policy code ran out of memory"

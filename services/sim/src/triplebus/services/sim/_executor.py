@@ -372,11 +372,9 @@ class Sandbox:
             code = proc.wait()
             self._kill()
             self.restarts += 1
-            if code in (-signal.SIGXCPU, -signal.SIGKILL):
-                return ErrorReply(kind="cpu_limit", message="the sandbox hit its CPU limit")
-            return ErrorReply(
-                kind="crash", message=f"the sandbox process died (exit status {code})"
-            )
+            # The worker has no CPU limit (its programs do): any death of it is a crash.
+            how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
+            return ErrorReply(kind="crash", message=f"the sim worker died ({how})")
 
     # jobs ------------------------------------------------------------------------------------
 
