@@ -43,8 +43,8 @@ def test_detect_scene(raw: list[dict[str, object]], scene: str) -> None:
 @pytest.fixture(scope="module")
 def partial_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Five generated partial-scene tasks (`triplebus bench generate --scene partial`)."""
-    if importlib.util.find_spec("triplebus.cli") is None:
-        pytest.skip("the `triplebus` command (deploy/) is not installed: it generates the file")
+    # the workspace installs the `triplebus` command (deploy/), which generates the file
+    assert importlib.util.find_spec("triplebus.cli") is not None, "install the workspace: uv sync"
     out = tmp_path_factory.mktemp("partial") / "partial.json"
     argv = ["bench", "generate", "--scene", "partial", "--n", "5", "--seed", "1", "--out"]
     subprocess.run(
