@@ -59,6 +59,7 @@ def test_exec_reports_each_program_run_on_one_sandbox(
     code, out = _exec(capsys, good, bad, good, "--render", png)
     assert code == 1 and not out["ok"]
     runs = out["programs"]
+    assert out["isolation"].startswith("namespaces (pid, mount, net, ipc, uts")
     assert [r["file"] for r in runs] == [str(good), str(bad), str(good)]
     assert [r["ok"] for r in runs] == [True, False, True]
     assert runs[1]["error_kind"] == "unknown_object" and runs[1]["error_line"] == 2

@@ -176,6 +176,7 @@ def _cmd_exec(args: argparse.Namespace) -> int:
         "ok": all(p["ok"] for p in programs),
         "scene": scene,
         "layout_seed": args.seed,
+        "isolation": box.isolation or box.refusal,
         "programs": programs,
     }
     if args.json:
@@ -194,9 +195,8 @@ def _render_path(render: Path | None, i: int, n: int) -> Path | None:
 def _program_report(
     path: Path, out: Outcome, wall_s: float, pid: int | None, render: Path | None
 ) -> dict[str, Any]:
-    import hashlib
-
     import msgspec
+    from triplebus.services.sim._bench import state_digest
 
     state = out.final_state
     return {
@@ -212,9 +212,7 @@ def _program_report(
         "final_state": None if state is None else msgspec.to_builtins(state),
         # Exact floats: equal digests mean identical final states, so two runs of one program
         # (or one program after different predecessors) can be compared at a glance.
-        "final_digest": ""
-        if state is None
-        else hashlib.sha256(msgspec.json.encode(state)).hexdigest()[:12],
+        "final_digest": state_digest(state),
         "sim_time_s": out.sim_time_s,
         "wall_time_s": wall_s,
         "worker_pid": pid,
@@ -253,6 +251,7 @@ def _print_exec(r: dict[str, Any]) -> None:
                p["final_digest"] or "-"]  # fmt: skip
         t.add_row(*row, *([str(p["worker_pid"])] if len(pids) > 1 else []))
     con.print(t)
+    con.print(f"isolation: {escape(r['isolation'])}")
     for i, p in enumerate(programs, start=1):
         # Paths, messages and output are the programs' text, not markup.
         tag = f"[bold]{i}[/] {escape(p['file'])}"
