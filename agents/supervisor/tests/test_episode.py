@@ -80,7 +80,9 @@ def _client(backend: Scripted, role: str) -> LLMClient:
     return LLMClient(ModelConfig(), role=role, factory=lambda cfg: backend)  # type: ignore[arg-type,return-value]
 
 
-def _pipeline(net: FakeNetwork, backend: Scripted, *, sim_error: bool = False) -> dict[str, Any]:
+def _pipeline(
+    net: FakeNetwork, backend: Scripted, *, sim_error: bool = False, odd_library: bool = False
+) -> dict[str, Any]:
     seen: dict[str, Any] = {"exec": [], "append": []}
     sim = net.node("sim", "w1")
 
@@ -116,6 +118,8 @@ def _pipeline(net: FakeNetwork, backend: Scripted, *, sim_error: bool = False) -
     lib = net.node("library", "l1")
 
     def lib_handle(req: Message) -> Message:
+        if isinstance(req, RetrieveRequest) and odd_library:  # another version's answer
+            return LibraryUpdate(header=lib.header(parent=req), version=9)
         if isinstance(req, RetrieveRequest):
             return RetrieveResult(header=lib.header(parent=req), demos=[], library_version=3)
         assert isinstance(req, LibraryAppend)
@@ -236,3 +240,14 @@ def test_critic_is_asked_and_can_veto_a_skill() -> None:
     assert verdicts[0].checks["critic"] is False and not verdicts[0].accepted
     assert "critic: hard-codes red_block" in verdicts[0].reasons
     assert seen["append"] == []  # the gate held: nothing reached the library
+
+
+def test_a_reply_of_the_wrong_type_ends_the_episode_with_a_result() -> None:
+    # A library of another version answers retrieval with a LibraryUpdate: the supervisor
+    # reports the episode as an error naming the stage and both types, and publishes it.
+    net, backend = FakeNetwork(), Scripted()
+    _pipeline(net, backend, odd_library=True)
+    res, _ = _submit(net, CFG)
+    assert res.outcome == "error"
+    assert "retrieve: library answered LibraryUpdate to RetrieveRequest" in res.error
+    assert "expected RetrieveResult" in res.error

@@ -10,7 +10,7 @@ import logging
 import threading
 import time
 from collections import defaultdict
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import msgspec
 from triplebus.policy.learned import check_learned_api, check_learned_demo
@@ -147,6 +147,9 @@ class SupervisorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     timeouts: StageTimeouts = msgspec.field(default_factory=StageTimeouts)
 
 
+R = TypeVar("R", bound=Message)
+
+
 class _Abort(Exception):
     """Ends an episode early with an outcome (internal control flow)."""
 
@@ -200,9 +203,11 @@ class Supervisor:
         role: str,
         msg: Message,
         timeout: float,
+        expect: type[R],
         instance: str | None = None,
-    ) -> Message:
-        """One stage request, timed, bounded by the episode's remaining time."""
+    ) -> R:
+        """One stage request, timed, bounded by the episode's remaining time; a reply of
+        another type than `expect` ends the episode as an error (it is still reported)."""
         left = ep.left()
         if left <= 0:
             raise _Abort("timeout", f"episode exceeded {ep.sub.timeout_s} s before {stage}")
@@ -217,6 +222,12 @@ class Supervisor:
         finally:
             ep.stages[stage] += time.monotonic() - t0
         ep.last = reply
+        if not isinstance(reply, expect):
+            raise _Abort(
+                "error",
+                f"{stage}: {role} answered {type(reply).__name__} to {type(msg).__name__}; "
+                f"expected {expect.__name__} (a {role} of another version?)",
+            )
         return reply
 
     def _h(self, ep: _Episode) -> Any:
@@ -280,15 +291,15 @@ class Supervisor:
                 "sim",
                 RenderRequest(header=self._h(ep), scene=sub.scene, layout_seed=sub.layout_seed),
                 t.observe,
+                CameraFrame,
             )
-            if not isinstance(frame, CameraFrame):
-                raise _Abort("error", f"sim answered {type(frame).__name__} to RenderRequest")
             obs = self._ask(
                 ep,
                 "perceive",
                 "perception",
                 PerceiveRequest(header=self._h(ep), frame=frame, scene=sub.scene),
                 t.perceive,
+                SceneObservation,
             )
         else:
             obs = self._ask(
@@ -297,15 +308,15 @@ class Supervisor:
                 "sim",
                 ResetRequest(header=self._h(ep), scene=sub.scene, layout_seed=sub.layout_seed),
                 t.observe,
+                SceneObservation,
             )
-        if not isinstance(obs, SceneObservation):
-            raise _Abort("error", f"expected a SceneObservation, got {type(obs).__name__}")
         return obs
 
     def _simplify(self, ep: _Episode, scene: SceneObservation) -> list[str]:
         req = SimplifyRequest(header=self._h(ep), instruction=ep.sub.instruction, scene=scene)
-        res = self._ask(ep, "simplify", "simplifier", req, self.cfg.timeouts.simplify)
-        assert isinstance(res, SimplifyResult)
+        res = self._ask(
+            ep, "simplify", "simplifier", req, self.cfg.timeouts.simplify, SimplifyResult
+        )
         ep.models["simplifier"] = res.model
         tasks = list(res.tasks)
         if res.cannot and not tasks:
@@ -315,8 +326,7 @@ class Supervisor:
 
     def _retrieve(self, ep: _Episode) -> tuple[list[Any], list[ApiDef]]:
         req = RetrieveRequest(header=self._h(ep), queries=ep.tasks, k=self.cfg.k)
-        res = self._ask(ep, "retrieve", "library", req, self.cfg.timeouts.retrieve)
-        assert isinstance(res, RetrieveResult)
+        res = self._ask(ep, "retrieve", "library", req, self.cfg.timeouts.retrieve, RetrieveResult)
         ep.library_version = res.library_version
         return list(res.demos), [a for a in res.apis if not a.builtin]
 
@@ -345,8 +355,7 @@ class Supervisor:
                 feedback=feedback,
                 prompt_version=method.solver_prompt,
             )
-            sol = self._ask(ep, "solve", "solver", req, t.solve)
-            assert isinstance(sol, SolveResult)
+            sol = self._ask(ep, "solve", "solver", req, t.solve, SolveResult)
             ep.models["solver"] = sol.model
             ep.code = sol.code
             exe = self._ask(
@@ -362,8 +371,8 @@ class Supervisor:
                     timeout_s=t.execute,
                 ),
                 t.execute + 10,
+                ExecuteResult,
             )
-            assert isinstance(exe, ExecuteResult)
             ep.exe = exe
             ep.stages["sim_policy"] += exe.wall_time_s  # the policy itself, inside "execute"
             if exe.ok:
@@ -408,11 +417,11 @@ class Supervisor:
                     apis=apis,
                 ),
                 t.summarize,
+                SkillProposal,
             )
         except _Abort as exc:  # learning is best effort: the episode's outcome stands
             log.warning("summary stage failed: %s", exc.error)
             return
-        assert isinstance(prop, SkillProposal)
         ep.models["summarizer"] = prop.model
         if prop.api is None or prop.demo is None:
             return
@@ -432,17 +441,18 @@ class Supervisor:
                     delete_similar=self.cfg.delete_similar,
                 ),
                 t.learn,
+                LibraryUpdate,
             )
         except _Abort as exc:
             log.warning("library refused the skill: %s", exc.error)
             return
-        assert isinstance(upd, LibraryUpdate)
         ep.library_version = upd.version
         ep.learned = [prop.api.name]
 
     def _verify(self, ep: _Episode, prop: SkillProposal, apis: list[ApiDef]) -> SkillVerdict:
         """Static check, re-execution reproducing the original final state, optional critic."""
-        assert prop.api is not None and prop.demo is not None
+        if prop.api is None or prop.demo is None:  # _learn only verifies complete proposals
+            raise ValueError("a skill proposal without an API or a demonstration")
         api, demo = prop.api, prop.demo
         checks: dict[str, bool] = {}
         reasons: list[str] = []
@@ -464,17 +474,22 @@ class Supervisor:
         if all(checks.values()) and original is not None:
             checks["reproduces"] = self._reproduces(ep, demo.code, [*apis, api], original, reasons)
         if all(checks.values()) and self.cfg.critic:
-            res = self._ask(
-                ep,
-                "verify",
-                "summarizer",
-                CritiqueRequest(header=self._h(ep), proposal=prop, original_code=ep.code),
-                self.cfg.timeouts.critic,
-            )
-            assert isinstance(res, CritiqueResult)
-            checks["critic"] = res.accept
-            if not res.accept:
-                reasons.append(f"critic: {res.reason}")
+            try:
+                res = self._ask(
+                    ep,
+                    "verify",
+                    "summarizer",
+                    CritiqueRequest(header=self._h(ep), proposal=prop, original_code=ep.code),
+                    self.cfg.timeouts.critic,
+                    CritiqueResult,
+                )
+            except _Abort as exc:  # no verdict from the critic: the skill is not accepted
+                checks["critic"] = False
+                reasons.append(f"critic: {exc.error}")
+            else:
+                checks["critic"] = res.accept
+                if not res.accept:
+                    reasons.append(f"critic: {res.reason}")
         accepted = bool(checks) and all(checks.values()) and "reproduces" in checks
         return SkillVerdict(
             header=self._h(ep),
@@ -500,11 +515,11 @@ class Supervisor:
                     layout_seed=ep.sub.layout_seed,
                 ),
                 self.cfg.timeouts.execute,
+                ExecuteResult,
             )
         except _Abort as exc:
             reasons.append(f"re-execution: {exc.error}")
             return False
-        assert isinstance(res, ExecuteResult)
         if not res.ok or res.final_state is None:
             reasons.append(f"re-execution failed: {res.error_kind}: {res.error_message}")
             return False
