@@ -52,7 +52,8 @@ def test_retrieve(hash_lib: Library) -> None:
     assert isinstance(rep, RetrieveResult)
     assert rep.header.parent_id == req.header.msg_id
     assert rep.demos[0].id == "seed-put-in-mug" and len(rep.demos) == len(rep.scores) == 2
-    assert [a.name for a in rep.apis] == [a.name for a in hash_lib.apis()]
+    # only what was learned travels (a fresh library has learned nothing yet)
+    assert rep.apis == [a for a in hash_lib.apis() if not a.builtin] == []
     assert rep.library_version == hash_lib.version
     assert _roundtrip(rep, topics.rpc_reply("default", "library", "x").type) == rep
 

@@ -284,7 +284,7 @@ class RetrieveRequest(Message, frozen=True, kw_only=True):
 class RetrieveResult(Message, frozen=True, kw_only=True):
     demos: list[Demonstration]
     scores: list[float] = []
-    apis: list[ApiDef] = []
+    apis: list[ApiDef] = []  # the learned APIs (the built-in ones are in triplebus.policy.api)
     library_version: int = 0
 
 

@@ -328,6 +328,7 @@ class Supervisor:
         req = RetrieveRequest(header=self._h(ep), queries=ep.tasks, k=self.cfg.k)
         res = self._ask(ep, "retrieve", "library", req, self.cfg.timeouts.retrieve, RetrieveResult)
         ep.library_version = res.library_version
+        # (A library of an earlier version also listed the built-in APIs.)
         return list(res.demos), [a for a in res.apis if not a.builtin]
 
     def _solve_and_execute(

@@ -103,7 +103,8 @@ class LibraryHandler:
             header=self.header(parent=req),
             demos=[h.demo for h in hits],
             scores=[round(h.score, 6) for h in hits],
-            apis=self.library.apis(),
+            # Only what was learned: the built-in APIs are the robot's own (triplebus.policy.api).
+            apis=[a for a in self.library.apis() if not a.builtin],
             library_version=self.library.version,
         )
 
