@@ -140,7 +140,7 @@ class LLMRole:
         self._llm_topic = topics.llm(node.ns, role, node.instance)
         self._swap_lock = threading.Lock()
         self.client = LLMClient(
-            cfg.model,
+            self.resolve(cfg.model),
             role=role,
             on_exchange=self._publish_exchange,
             secrets=LLMSecrets(
@@ -150,6 +150,52 @@ class LLMRole:
         )
         self.prompt_version = cfg.prompt_version
         node.subscribe(topics.control(node.ns, role), self._on_control)
+
+    def resolve(self, model: ModelConfig) -> ModelConfig:
+        """A config that names a model service (`service = "<instance>"`) with that service's
+        endpoint and model name, asked over the bus; any other config as it is.
+
+        Waits (bounded by the config's `timeout_s`) for the service to appear: a deployment
+        starts the roles and the service together, and the service announces itself only
+        once its engine answers.
+
+        Raises:
+            LLMConfigError: the service did not appear or answer within `timeout_s`.
+        """
+        if not model.service:
+            return model
+        from triplebus.runtime.llm import LLMConfigError
+        from triplebus.schemas import ModelInfo, ModelInfoRequest
+
+        seen = threading.Event()
+        self.node.on_peer(
+            lambda role, inst, alive: (
+                seen.set() if alive and (role, inst) == ("llm", model.service) else None
+            )
+        )
+        try:
+            if not seen.wait(model.timeout_s):
+                raise TimeoutError(f"no live llm/{model.service} within {model.timeout_s:g} s")
+            info = self.node.request(
+                "llm",
+                ModelInfoRequest(header=self.node.header()),
+                timeout=model.timeout_s,
+                instance=model.service,
+            )
+            if not isinstance(info, ModelInfo):
+                raise TypeError(f"expected a ModelInfo, got {type(info).__name__}")
+        except (TriplebusError, TimeoutError, TypeError) as exc:
+            raise LLMConfigError(
+                f"model service {model.service!r} of role {self.role}",
+                expected=f"a live `triplebus-llm` instance {model.service!r} on ns {self.node.ns}",
+                got=str(exc),
+                hint="Start it (`triplebus-llm --config deploy/configs/llm-smollm2.toml`), check "
+                "`triplebus peers`, or set `base_url` and `model` instead of `service`.",
+            ) from exc
+        log.info("model service %s: %s at %s", model.service, info.model, info.base_url)
+        return msgspec.structs.replace(
+            model, backend="openai", model=info.model, base_url=info.base_url
+        )
 
     @property
     def model_label(self) -> str:
@@ -177,7 +223,7 @@ class LLMRole:
             ):
                 with self._swap_lock:
                     try:
-                        result = self.client.swap_detailed(model)
+                        result = self.client.swap_detailed(self.resolve(model))
                     except TriplebusError as exc:
                         self.node._report(
                             "swap_failed",

@@ -35,6 +35,13 @@ def make_backend(cfg: ModelConfig, *, secrets: LLMSecrets | None = None) -> LLMB
             rules: LLMBackend = RulesBackend(cfg)
             return rules
         case "openai":
+            if cfg.service and not cfg.base_url:
+                raise LLMConfigError(
+                    "model service not resolved",
+                    expected=f"the endpoint of model service {cfg.service!r}, asked over the bus",
+                    got="a config with `service` and no `base_url`",
+                    hint="Roles resolve `service` through `LLMRole`; elsewhere set `base_url`.",
+                )
             return OpenAIBackend.from_config(cfg, secrets)
         case "replay":
             if not cfg.replay_file:

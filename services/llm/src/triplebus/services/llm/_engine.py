@@ -79,6 +79,14 @@ def check_engine(python: str) -> str:
     return str(found["version"])
 
 
+# llama.cpp's CPU threads are OpenMP threads, which spin while they wait by default. On cores
+# shared with the other processes of a deployment that spinning starves everyone, the engine
+# included: on a loaded 2-core machine, SmolLM2's prompt evaluation ran at 100 tokens/s with
+# spinning threads and 190-194 with passive ones (a call reusing a cached prefix: 5.9 s vs 1.4 s).
+# An explicit OMP_WAIT_POLICY in the environment wins.
+_ENGINE_ENV = {"OMP_WAIT_POLICY": "PASSIVE"}
+
+
 def _free_port(host: str) -> int:
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
         s.bind((host, 0))
@@ -134,7 +142,7 @@ class Engine:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env={**_ENGINE_ENV, **os.environ, "PYTHONUNBUFFERED": "1"},
             preexec_fn=_die_with_parent,
         )
         self._pump = threading.Thread(target=self._forward, name="engine-log", daemon=True)
