@@ -35,7 +35,7 @@ def test_every_wheel_installs_only_under_triplebus(tmp_path: Path) -> None:
         "there):\n" + r.stderr[-3000:]
     )
     wheels = sorted(tmp_path.glob("*.whl"))
-    assert len(wheels) == 13, [w.name for w in wheels]
+    assert len(wheels) == len(MEMBERS), [w.name for w in wheels]  # one per workspace member
     for wheel in wheels:
         with zipfile.ZipFile(wheel) as zf:
             tops = {
