@@ -21,7 +21,7 @@ import pytest
 from triplebus.policy.wire import Start
 from triplebus.services.sim import Sandbox
 from triplebus.services.sim._child import PolicyRunner
-from triplebus.services.sim._isolation import SANDBOX_UID
+from triplebus.services.sim._isolation import SANDBOX_UID, root_entries, zygote_command
 
 # A prelude for payloads: `probe(name, fn)` records the result or the errno of one attempt.
 PRELUDE = """
@@ -140,10 +140,12 @@ def test_filesystem_view_is_minimal_and_read_only(sandbox: Sandbox, tmp_path: Pa
         probe("write next to numpy", lambda: open(numpy_dir + "/x", "w"))
         """,
     )
-    # Only the bound paths' top directories exist; none of them holds /etc/shadow or /proc.
-    assert "proc" not in got["root"] and "dev" not in got["root"] and "tmp" not in got["root"]
+    # Only the bound paths' top directories exist (a checkout under /tmp brings a /tmp that
+    # holds only the way to it); none of them holds /etc/shadow, /proc or /dev.
+    assert set(got["root"]) == root_entries(zygote_command(3).view)
+    assert "proc" not in got["root"] and "dev" not in got["root"]
     for path in ["/etc/shadow", "/etc/passwd", "/proc/1/environ", "/proc/self/status",
-                 "/dev/null", "/tmp", str(secret), __file__]:  # fmt: skip
+                 "/dev/null", str(secret), __file__]:  # fmt: skip
         assert got["read " + path] == ["err", "ENOENT"], (path, got["read " + path])
     assert got["write /x"] == ["err", "EROFS"]
     assert got["mkdir /d"] == ["err", "EROFS"]

@@ -26,7 +26,7 @@ from triplebus.policy.api import BUILTIN_API_NAMES
 from triplebus.policy.check import check_code
 from triplebus.policy.wire import Start
 from triplebus.services.sim._child import PolicyRunner
-from triplebus.services.sim._isolation import SANDBOX_UID
+from triplebus.services.sim._isolation import SANDBOX_UID, root_entries, zygote_command
 from triplebus.services.sim._protocol import ExecReply
 
 OBJECT = "TypeError: arrays of dtype object are not available in policy code"
@@ -264,7 +264,8 @@ def test_len_self_is_the_real_builtins_and_the_os_layer_holds(runner: PolicyRunn
     uid, listing = os_line.split(" ", 1)
     assert int(uid) == SANDBOX_UID
     root = ast.literal_eval(listing)
-    assert "usr" in root and not {"proc", "dev", "tmp", "home", "var", "run"} & set(root)
+    assert set(root) == root_entries(zygote_command(3).view)
+    assert "usr" in root and not {"proc", "dev", "home", "var", "run"} & set(root)
 
 
 @pytest.mark.parametrize(

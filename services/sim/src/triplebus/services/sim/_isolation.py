@@ -34,7 +34,7 @@ from pathlib import Path
 
 from triplebus.policy.seccomp import DENIED_SYSCALLS
 
-__all__ = ["SANDBOX_UID", "ZygoteCommand", "zygote_command"]
+__all__ = ["SANDBOX_UID", "ZygoteCommand", "root_entries", "zygote_command"]
 
 SANDBOX_UID = 65534
 """uid and gid of the policy processes when the worker runs as root ("nobody" on most hosts)."""
@@ -53,6 +53,15 @@ class ZygoteCommand:
     """What holds around each program, as reported in every `ExecuteResult`."""
     view: tuple[str, ...] = ()
     """Host paths bound read-only into the sandbox's filesystem (empty: no view)."""
+
+
+def root_entries(view: tuple[str, ...]) -> set[str]:
+    """The names in the sandbox's `/`: the first component of every bound path, and the
+    host's top-level links to /usr (merged-/usr hosts) that the loader path goes through."""
+    links = {
+        t for t in ("/lib", "/lib64", "/lib32", "/libx32", "/bin", "/sbin") if os.path.islink(t)
+    }
+    return {p.split("/")[1] for p in view} | {t[1:] for t in links}
 
 
 def _module_path(name: str) -> Path:
