@@ -108,6 +108,7 @@ class Engine:
         alias: the model name the server answers to.
         host, port: where it listens (`port = 0`: a free port, chosen here).
         n_ctx, n_threads: the engine's context window and CPU threads.
+        prompt_cache_mb: RAM for evaluated prompt states (0: none).
         extra_args: further engine arguments, verbatim.
     """
 
@@ -121,6 +122,7 @@ class Engine:
         port: int = 0,
         n_ctx: int = 8192,
         n_threads: int = 2,
+        prompt_cache_mb: int = 0,
         extra_args: list[str] | None = None,
     ) -> None:
         self.host = host
@@ -133,8 +135,12 @@ class Engine:
         args = [
             python, "-m", "llama_cpp.server", "--model", str(model), "--model_alias", alias,
             "--host", host, "--port", str(self.port), "--n_ctx", str(n_ctx),
-            "--n_threads", str(n_threads), *(extra_args or []),
+            "--n_threads", str(n_threads),
         ]  # fmt: skip
+        if prompt_cache_mb:
+            args += ["--cache", "true", "--cache_type", "ram",
+                     "--cache_size", str(prompt_cache_mb << 20)]  # fmt: skip
+        args += extra_args or []
         log.info("starting the engine: %s", " ".join(args))
         self.started = time.monotonic()
         self.proc = subprocess.Popen(

@@ -70,6 +70,7 @@ def serve_model(cfg: LLMServiceConfig) -> ServedModel:
         port=cfg.port,
         n_ctx=cfg.n_ctx,
         n_threads=cfg.n_threads,
+        prompt_cache_mb=cfg.prompt_cache_mb,
         extra_args=cfg.engine_args,
     )
     try:
