@@ -20,8 +20,7 @@ from pathlib import Path
 
 import pytest
 from llm_engine import MODEL_NAME, engine
-from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
-from triplebus.cli._run import submit
+from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub, submit
 from triplebus.schemas import (
     EpisodeResult,
     LLMExchange,

@@ -17,10 +17,9 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import pytest
-from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
-from triplebus.cli._run import submit
 from triplebus.policy.scoring import goal_from_state
 from triplebus.runtime import Node
+from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub, submit
 from triplebus.schemas import ExecuteRequest, ExecuteResult, Goal, LibraryVersion, topics
 
 pytestmark = pytest.mark.slow

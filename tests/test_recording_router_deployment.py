@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
-from triplebus.cli._run import submit
 from triplebus.runtime import ConfigError, load_config
+from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub, submit
 from triplebus.schemas import EpisodeResult
 from triplebus.services.recorder import read_messages
 

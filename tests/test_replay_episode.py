@@ -12,8 +12,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
-from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
-from triplebus.cli._run import submit
+from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub, submit
 from triplebus.services.recorder import DEFAULT_IGNORE, compare_payloads, read_messages
 
 pytestmark = pytest.mark.slow

@@ -10,8 +10,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 from triplebus.runtime import Node
+from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 from triplebus.schemas import ExecuteRequest, ExecuteResult, Status, topics
 
 pytestmark = pytest.mark.slow

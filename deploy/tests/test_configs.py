@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 from triplebus.agents.solver import SolverConfig
-from triplebus.cli._deployment import DeploymentConfig, model_overrides
 from triplebus.runtime import ConfigError, load_config
+from triplebus.runtime.deployment import DeploymentConfig, model_overrides
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -13,7 +13,7 @@ import pytest
 
 SCRIPT = """
 import sys, time
-from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
+from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 cfg = DeploymentConfig(ns="orphan", hub=free_hub(), run_dir=sys.argv[1],
                        processes=[ProcSpec(role="simplifier"), ProcSpec(role="solver")])
 dep = Deployment(cfg)
@@ -52,7 +52,7 @@ def test_children_die_when_the_controller_is_killed(tmp_path: Path) -> None:
 def test_ready_means_the_recorder_is_linked_to_every_process(tmp_path: Path) -> None:
     """Liveliness at the controller is not enough: peers mesh through gossip afterwards, and
     a peer without a link to the recorder is not recorded. `wait_ready` waits for the link."""
-    from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
+    from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
     from triplebus.schemas import Status, topics
 
     roles = ("recorder", "simplifier", "solver", "summarizer")
@@ -82,8 +82,8 @@ def test_waiting_for_the_recorder_links_is_bounded_and_follows_its_heartbeat(
 ) -> None:
     import threading
 
-    from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
     from triplebus.runtime import BusConfig, Node, NodeConfig
+    from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
     from triplebus.schemas import Status, topics
 
     hub = free_hub()

@@ -151,7 +151,7 @@ def score_row(
 
 
 def _backend_sets(backends: list[str]) -> dict[str, list[str]]:
-    from triplebus.cli._deployment import model_overrides
+    from triplebus.runtime.deployment import model_overrides
 
     sets: dict[str, list[str]] = {}
     for spec in backends:
@@ -219,7 +219,7 @@ class _Progress:
 
 def _deployment(opts: BenchOptions, method: str, run_dir: Path) -> Any:
     from triplebus.agents.supervisor import METHODS
-    from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
+    from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
 
     n = max(1, opts.workers)
     roles = [
@@ -317,8 +317,8 @@ def run_bench(
     from rich.console import Console
     from triplebus.agents.supervisor import METHODS
     from triplebus.bench.report import write_report
-    from triplebus.cli._run import submit
     from triplebus.runtime import TriplebusError
+    from triplebus.runtime.deployment import submit
 
     console = console or Console(stderr=True)
     unknown = [m for m in opts.methods if m not in METHODS]

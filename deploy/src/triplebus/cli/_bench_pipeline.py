@@ -16,8 +16,8 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from triplebus.cli._deployment import Deployment, DeploymentConfig, ProcSpec, free_hub
-from triplebus.cli._run import DEMO_INSTRUCTIONS, submit
+from triplebus.cli._run import DEMO_INSTRUCTIONS
+from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, free_hub, submit
 from triplebus.schemas import EpisodeResult
 
 __all__ = ["run_bench_pipeline"]

@@ -12,25 +12,25 @@ from typing import Any
 
 import msgspec
 from triplebus.cli._bus import add_bus_args, client_node
-from triplebus.cli._deployment import (
+from triplebus.runtime import TriplebusError, load_config, stop_on_signals
+from triplebus.runtime.deployment import (
     Deployment,
     DeploymentConfig,
     ProcSpec,
     free_hub,
     model_overrides,
+    submit,
 )
-from triplebus.runtime import Node, TriplebusError, load_config, stop_on_signals
 from triplebus.schemas import (
     Drain,
     EpisodeResult,
     ModelConfig,
     RoleConfig,
     RoleConfigAck,
-    TaskSubmission,
     topics,
 )
 
-__all__ = ["DEMO_INSTRUCTIONS", "print_episode", "register", "register_bench", "submit"]
+__all__ = ["DEMO_INSTRUCTIONS", "print_episode", "register", "register_bench"]
 
 # Written for this project in the style of LDIP's observable set: implicit colour and mug
 # references, relative moves, and a second stacking task that can reuse a learned skill.
@@ -44,27 +44,6 @@ DEMO_INSTRUCTIONS = [
 ]
 
 LLM_ROLES = ("simplifier", "solver", "summarizer")
-
-
-def submit(
-    node: Node, instruction: str, *, task_id: str = "", timeout: float = 300.0, **fields: Any
-) -> EpisodeResult:
-    """Send one task to a supervisor and wait for its episode result.
-
-    Raises:
-        RequestError: no supervisor, or no answer in time.
-    """
-    header = node.header()
-    sub = TaskSubmission(
-        header=msgspec.structs.replace(header, episode_id=f"ep-{header.msg_id}"),
-        task_id=task_id or header.msg_id,
-        instruction=instruction,
-        timeout_s=timeout,
-        **fields,
-    )
-    rep = node.request("supervisor", sub, timeout=timeout + 5, peer_wait=30.0)
-    assert isinstance(rep, EpisodeResult)
-    return rep
 
 
 def print_episode(res: EpisodeResult, console: Any) -> None:

@@ -1,4 +1,5 @@
-"""Start and stop a set of triplebus processes (what `demo`, `up` and `bench ldip` share).
+"""Start and stop a set of triplebus processes, and hand them tasks (what `triplebus demo`,
+`triplebus up`, `triplebus bench ldip` and the end-to-end tests share).
 
 Every process is `python -c <call main> <package> --config FILE --set ...`: the same entry
 point as its `triplebus-<name>` console script, so a deployment can move any of them to
@@ -24,10 +25,12 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import IO, Literal
+from typing import IO, Any, Literal
 
 import msgspec
 from triplebus.runtime import DEFAULT_HUB, BusConfig, ConfigError, Node, NodeConfig
+from triplebus.runtime.errors import RemoteError
+from triplebus.schemas import EpisodeResult, TaskSubmission
 
 __all__ = [
     "MODULES",
@@ -36,6 +39,7 @@ __all__ = [
     "ProcSpec",
     "free_hub",
     "model_overrides",
+    "submit",
 ]
 
 log = logging.getLogger("triplebus.deploy")
@@ -365,3 +369,29 @@ class Deployment:
             if time.monotonic() > deadline:
                 raise RuntimeError(f"the recording router does not listen on {self.cfg.hub}")
             time.sleep(0.05)
+
+
+def submit(
+    node: Node, instruction: str, *, task_id: str = "", timeout: float = 300.0, **fields: Any
+) -> EpisodeResult:
+    """Send one task to a supervisor and wait for its episode result.
+
+    Raises:
+        RequestError: no supervisor, or no answer in time.
+        RemoteError: the supervisor answered with something else than an `EpisodeResult`.
+    """
+    header = node.header()
+    sub = TaskSubmission(
+        header=msgspec.structs.replace(header, episode_id=f"ep-{header.msg_id}"),
+        task_id=task_id or header.msg_id,
+        instruction=instruction,
+        timeout_s=timeout,
+        **fields,
+    )
+    rep = node.request("supervisor", sub, timeout=timeout + 5, peer_wait=30.0)
+    if not isinstance(rep, EpisodeResult):
+        raise RemoteError(
+            "supervisor", rep.header.sender, "UnexpectedReply",
+            f"expected an EpisodeResult, got {type(rep).__name__}", False,
+        )  # fmt: skip
+    return rep
