@@ -80,8 +80,22 @@ def test_numpy_constants_and_types_are_plain_values(fnp: types.SimpleNamespace) 
     assert math.isnan(fnp.nan)
     assert all(type(getattr(fnp, c)) is float for c in ("pi", "e", "inf", "nan"))
     for name in NUMPY_TYPES:
-        assert getattr(fnp, name) is getattr(np, name)
+        # numpy reads the facade's type as its own dtype, and every real scalar is one of it
+        kind = getattr(fnp, name)
+        assert issubclass(kind, getattr(np, name)) and np.dtype(kind) == np.dtype(name)
+        assert isinstance(getattr(np, name)(1), kind)
     assert fnp.float64(2) == 2.0
+    # called on a list it hands out an array that refuses non-numeric dtypes
+    made = fnp.float64([1.0, 2.0])
+    assert type(made).__name__ == "array"
+    with pytest.raises(TypeError, match="dtype object"):
+        list(map(made.astype, ["O"]))
+
+
+def test_named_tuples_of_arrays_keep_their_type(fnp: types.SimpleNamespace) -> None:
+    svd = fnp.linalg.svd(fnp.eye(2))
+    assert type(svd).__name__ == "SVDResult" and type(svd.U).__name__ == "array"
+    assert type(fnp.linalg.eig(fnp.eye(2))).__name__ == "EigResult"
 
 
 def test_numpy_functions_are_wrappers_that_still_compute(fnp: types.SimpleNamespace) -> None:

@@ -568,3 +568,17 @@ def test_frames_after_done_are_ignored(runner: PolicyRunner) -> None:
         timeout_s=2,
     )
     assert reply.ok and reply.printed == "done" and reply.api_calls == []
+
+
+# The sim checked learned APIs with the allow-list only: a learned API named `np`, `len` or
+# `print` passed, and the policy process then defined it over the program's own (found in
+# review). The sim now runs the supervisor's and the library's check (`policy.learned`).
+@pytest.mark.parametrize("name", ["np", "math", "len", "print"])
+def test_a_learned_api_cannot_take_a_provided_name(box: Sandbox, name: str) -> None:
+    api = ApiDef(
+        name=name, signature=f"{name}(x)", doc="d", builtin=False,
+        source=f"def {name}(x):\n    pri.reset_robot()\n",
+    )  # fmt: skip
+    out = box.execute("pri.reset_robot()", apis=[api], timeout_s=5)
+    assert (out.ok, out.error_kind) == (False, "rejected"), out
+    assert "would shadow a Python built-in or a provided name" in out.error_message

@@ -72,7 +72,10 @@ def policy_array(value: Any) -> Any:
         _refuse_dtype(value)
         return value.view(array)
     if isinstance(value, tuple | list) and any(type(v) is np.ndarray for v in value):
-        return type(value)(policy_array(v) for v in value)
+        items = [policy_array(v) for v in value]
+        if hasattr(value, "_fields"):  # a named tuple (np.linalg.svd's SVDResult, ...)
+            return type(value)(*items)
+        return type(value)(items)
     return value
 
 
@@ -115,6 +118,23 @@ class _Ndarray(metaclass=_NdarrayType):
         raise TypeError("np.ndarray(...) cannot be called in policy code; use np.array")
 
 
+class _ScalarTypeMeta(type):
+    def __instancecheck__(cls, obj: object) -> bool:
+        return isinstance(obj, cls.__mro__[1])  # any real numpy scalar of that type
+
+
+def _scalar_type(real: type) -> type:
+    """`np.float64` and its kin for programs: numpy still reads them as their dtype (they
+    subclass it) and `isinstance` sees every real scalar, but a call hands out `array`s:
+    `np.float64([1.0, 2.0])` is an array, and would otherwise be a plain ndarray whose
+    methods make object arrays."""
+
+    def new(cls: type, *args: Any, **kwargs: Any) -> Any:
+        return policy_array(real(*args, **kwargs))
+
+    return _ScalarTypeMeta(real.__name__, (real,), {"__new__": new, "__doc__": real.__doc__})
+
+
 def _namespace(name: str, members: dict[str, Any]) -> types.SimpleNamespace:
     ns = types.SimpleNamespace(**members)
     ns.__name__ = name  # shown in reprs and error messages
@@ -128,7 +148,7 @@ def make_numpy() -> types.SimpleNamespace:
         if name in _CONSTANTS:
             members[name] = _CONSTANTS[name]
         elif name in NUMPY_TYPES:
-            members[name] = getattr(np, name)
+            members[name] = _scalar_type(getattr(np, name))
         elif name == "ndarray":
             members[name] = _Ndarray
         else:

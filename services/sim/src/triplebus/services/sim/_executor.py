@@ -42,7 +42,8 @@ from triplebus.policy.api import (
     DIRECTIONS,
     ENCAPSULATED_API_NAMES,
 )
-from triplebus.policy.check import check_api_source, check_code
+from triplebus.policy.check import check_code
+from triplebus.policy.learned import check_learned_api
 from triplebus.schemas import ApiDef, CameraInfo, ObjectObservation, WorldState
 from triplebus.services.sim._errors import SandboxError, UnknownSceneError
 from triplebus.services.sim._protocol import (
@@ -136,7 +137,11 @@ def preflight(
     for a in learned.values():
         if a.name in BUILTIN_API_NAMES - ENCAPSULATED_API_NAMES:
             return "rejected", f"learned API {a.name!r} would replace the primitive pri.{a.name}", 0
-        bad = check_api_source(a.name, a.source, api_names=api_names)
+        # The same check the supervisor and the library run: the allow-list, and a fresh
+        # name (a learned `np`, `len` or `print` would replace the program's own) built from
+        # existing APIs.
+        others = [n for n in learned if n != a.name]
+        bad = check_learned_api(a.name, a.source, BUILTIN_API_NAMES, others).problems
         if bad:
             return "rejected", f"learned API {a.name!r} refused: {bad[0]}", 0
     violations = check_code(code, api_names=api_names)
