@@ -307,10 +307,13 @@ def unguessable(msg: Message) -> Message:
 
     Ordinary ids are `<sender>/<seq>` (cheap, and predictable). A request's id also names the
     reply the requester will accept, so a predictable one lets another client send a request
-    under a victim's next id and have its reply taken for the victim's. The suffix is a keyed
-    hash of the request under a key this process never shows, so nobody else can know it in
-    advance, even a client that sees every message; and the same request sent again (a
-    re-send) keeps its id, so a server still answers it once. Requests pay for it (one
+    under a victim's next id, before the victim does, and have its reply taken for the
+    victim's. The suffix is a keyed hash of the request under a key this process never shows,
+    so nobody can know the id before the request is sent; and the same request sent again (a
+    re-send) keeps its id, so a server still answers it once. A client that can read the
+    victim's request as it goes out could still race a reply of its own: on a bus without
+    authenticated peers anyone may publish a reply, which only the bus's access control
+    (issue 16's identities and ACL) can stop. Requests pay for it (one
     encoding and one hash), published messages do not.
     """
     h = msg.header

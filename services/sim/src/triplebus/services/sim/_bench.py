@@ -71,12 +71,18 @@ def bench_isolation(runs: int = 40) -> dict[str, Any]:
         box.execute("x = 1")  # warm: the first program builds the scene's state once
         empty = []
         for _ in range(runs):
-            empty.append(box.execute("x = 1").wall_time_s)
+            out = box.execute("x = 1")
+            if not out.ok:  # a figure of failures would be no figure at all
+                raise RuntimeError(
+                    f"an empty program failed: {out.error_kind}: {out.error_message}"
+                )
+            empty.append(out.wall_time_s)
         calls = f"for i in range({_CALLS}):\n    pri.get_current_pose()\n"
         many = []
         for _ in range(5):
             out = box.execute(calls, timeout_s=60)
-            assert out.ok, out.error_message
+            if not out.ok:
+                raise RuntimeError(f"the call loop failed: {out.error_kind}: {out.error_message}")
             many.append(out.wall_time_s)
         isolation = box.isolation
     finally:

@@ -134,18 +134,13 @@ class PolicyRunner:
             self.refusal = f"the sandbox cannot be built here: {exc}"
             return
         self.isolation = cmd.isolation
-        proc = subprocess.Popen(
-            cmd.argv,
-            pass_fds=(theirs.fileno(),),
-            # The same string hashes on every worker, so a program iterating a set of names
-            # does so in the same order wherever it runs (final states are reproducible).
-            env={"PYTHONHASHSEED": "0"},
-            cwd="/",
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            start_new_session=True,
-        )
+        try:
+            proc = self._popen(cmd.argv, theirs.fileno())
+        except OSError as exc:
+            ours.close()
+            theirs.close()
+            self.refusal = f"the sandbox could not be started: {exc}"
+            return
         theirs.close()
         assert proc.stderr is not None
         self._drainer = threading.Thread(target=self._drain, args=(proc.stderr,), daemon=True)
@@ -168,6 +163,21 @@ class PolicyRunner:
             return
         ours.settimeout(_CONTROL_TIMEOUT_S)
         self._proc, self._ctrl, self.refusal = proc, ours, ""
+
+    @staticmethod
+    def _popen(argv: list[str], ctrl_fd: int) -> subprocess.Popen[bytes]:
+        return subprocess.Popen(
+            argv,
+            pass_fds=(ctrl_fd,),
+            # The same string hashes on every worker, so a program iterating a set of names
+            # does so in the same order wherever it runs (final states are reproducible).
+            env={"PYTHONHASHSEED": "0"},
+            cwd="/",
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+        )
 
     def _drain(self, stream: Any) -> None:
         for chunk in iter(lambda: stream.read1(4096), b""):
@@ -216,13 +226,19 @@ class PolicyRunner:
         c2p_r, c2p_w = os.pipe()
         try:
             try:
-                self._control("spawn", [p2c_r, c2p_w])
+                spawned = self._control("spawn", [p2c_r, c2p_w])
             finally:
                 os.close(p2c_r)
                 os.close(c2p_w)
+            if "pid" not in spawned:  # out of step with the worker: only a new zygote helps
+                raise OSError(f"the zygote did not spawn a policy process: {spawned}")
             os.set_blocking(p2c_w, False)
             deadline = time.monotonic() + max(1.0, start.timeout_s) + _REPORT_GRACE_S
-            done, worker_kind, worker_message = self._serve(start, api, p2c_w, c2p_r, deadline)
+            try:
+                done, worker_kind, worker_message = self._serve(start, api, p2c_w, c2p_r, deadline)
+            except Exception as exc:  # e.g. MemoryError decoding a frame: still reap below
+                done, worker_kind = None, "protocol"
+                worker_message = f"the policy process's frames could not be read: {exc!r}"
             # A process that closed its pipe is dying: let its own exit status tell how.
             closed = done is None and not worker_kind
             reaped = self._control("reap", grace=0.5 if closed else 0.0)

@@ -369,12 +369,21 @@ class Sandbox:
                     self._kill()
                     raise
             if line:
-                return self._decoder.decode(line)
+                try:
+                    return self._decoder.decode(line)
+                except msgspec.DecodeError as exc:  # a worker bug; the next call starts afresh
+                    self._kill()
+                    self.restarts += 1
+                    return ErrorReply(kind="protocol", message=f"bad reply from the worker: {exc}")
             if line is None:
                 self._kill()
                 self.restarts += 1
                 return ErrorReply(kind="timeout", message=f"no reply within {deadline_s:.3g} s")
-            code = proc.wait()
+            try:
+                code = proc.wait(timeout=_GRACE_S)
+            except subprocess.TimeoutExpired:  # it closed its pipes but lives on: kill it
+                self._kill()
+                code = -signal.SIGKILL
             self._kill()
             self.restarts += 1
             # The worker has no CPU limit (its programs do): any death of it is a crash.

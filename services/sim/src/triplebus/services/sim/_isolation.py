@@ -5,7 +5,7 @@ The sandbox is built from stock Linux tools only (util-linux's `unshare`, `mount
 
 1. `unshare --mount --pid --fork --kill-child --net --ipc --uts` (plus `--user
    --map-root-user` when the worker is not root) gives the sandbox its own namespaces: no
-   network but a down loopback, no other processes, no shared IPC, its own hostname;
+   network but a down loopback, no other processes, no shared IPC, its own UTS namespace;
 2. inside, a shell script mounts a small tmpfs as the new root, binds into it, read-only,
    exactly what the interpreter, numpy, msgspec, pyseccomp and `triplebus.policy` need (and
    `setpriv`), then makes the root itself read-only: there is no writable place at all, no
