@@ -24,7 +24,7 @@ from triplebus.runtime import (
     NodeConfig,
     RemoteError,
 )
-from triplebus.runtime._bus import ReplyCache, unguessable
+from triplebus.runtime._bus import ReplyCache, busy_reply, unguessable
 from triplebus.schemas import ExecuteRequest, ExecuteResult, Header, Message, topics
 
 NS = "guards"
@@ -327,3 +327,20 @@ def test_a_drained_node_answers_what_it_had_queued_and_counts_it_in_flight(
         "q2",
     ]
     assert sorted(handler.codes()) == ["block", "q1", "q2"]
+
+
+def test_a_busy_instance_hands_the_request_to_another_while_failover_allows() -> None:
+    net = FakeNetwork()
+    busy, free = net.node("sim", "s1"), net.node("sim", "s2")
+    busy.serve(lambda req: busy_reply(busy.header(parent=req), "queue full: 64 waiting"))
+    handler = Recorder(free)
+    free.serve(handler)
+    cli = net.node("cli", "c")
+    got = [cli.request("sim", ExecuteRequest(header=cli.header(), code=f"x{i}"), timeout=1,
+                       failover=1) for i in range(4)]  # fmt: skip
+    # round-robin sends some to s1 first: each of those was taken by s2 instead
+    assert all(isinstance(r, ExecuteResult) and r.worker == "s2" for r in got)
+    assert handler.codes() == ["x0", "x1", "x2", "x3"]
+    with pytest.raises(Busy):  # no failover left: the refusal reaches the caller
+        for i in range(4):
+            cli.request("sim", ExecuteRequest(header=cli.header(), code=f"y{i}"), timeout=1)

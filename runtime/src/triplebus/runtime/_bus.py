@@ -341,7 +341,8 @@ def request_loop(
     `pick(tried)` chooses a live instance (raising `NoPeer`), `send(inst)` publishes the
     request. A death (`PeerLost`) or a `Draining` refusal moves on to another instance while
     `failover` allows; a draining instance is remembered and not picked again. A `Busy`
-    refusal (the instance's queue was full) is raised as `Busy` for the caller to retry later.
+    refusal (the instance's queue was full) moves on to another live instance likewise, and is
+    raised as `Busy` for the caller to retry later when there is none.
     """
     from triplebus.runtime.errors import Busy, PeerLost, RemoteError, RequestTimeout
 
@@ -378,6 +379,13 @@ def request_loop(
                     on_failover(inst, "is draining")
                     continue
             if reply.error_kind == "Busy":
+                # Nothing ran there: another live instance may take it, while failover allows.
+                others = set(peers.peers(role)) - tried - {inst}
+                if instance is None and attempt < failover and others:
+                    tried.add(inst)
+                    attempt += 1
+                    on_failover(inst, "is busy")
+                    continue
                 raise Busy(role, inst, reply.message)
             raise RemoteError(role, inst, reply.error_kind, reply.message, reply.retryable)
         return reply
