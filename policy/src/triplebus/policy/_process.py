@@ -32,6 +32,7 @@ from triplebus.policy._facade import (
     safe_builtins,
 )
 from triplebus.policy.api import API_RETURNS, BUILTIN_API_NAMES
+from triplebus.policy.names import strip_allowed_imports
 from triplebus.policy.wire import (
     Call,
     Done,
@@ -155,19 +156,6 @@ def _policy_line(tb: TracebackType | None) -> int | None:
     return line
 
 
-def _strip_allowed_imports(tree: ast.Module) -> ast.Module:
-    # `import numpy as np` / `import math` are no-ops (both are provided): compile them as
-    # `pass`, keeping line numbers. The static check has refused every other import.
-    for node in ast.walk(tree):
-        for field in ("body", "orelse", "finalbody"):
-            stmts = getattr(node, field, None)
-            if isinstance(stmts, list):
-                for i, stmt in enumerate(stmts):
-                    if isinstance(stmt, ast.Import):
-                        stmts[i] = ast.copy_location(ast.Pass(), stmt)
-    return tree
-
-
 def _limit(start: Start) -> None:
     budget = max(1.0, start.timeout_s)
     used = resource.getrusage(resource.RUSAGE_SELF)
@@ -193,7 +181,7 @@ def _namespace(link: _Link, printer: Printer, start: Start) -> dict[str, Any]:
         # Learned APIs (checked by the robot's side before the run) share the program's
         # namespace, so they call `pri` and each other; one of an encapsulated API's name
         # replaces the robot's implementation.
-        tree = _strip_allowed_imports(ast.parse(source, filename=f"<api:{name}>"))
+        tree = strip_allowed_imports(ast.parse(source, filename=f"<api:{name}>"))
         exec(compile(tree, f"<api:{name}>", "exec"), ns)
         setattr(pri, name, _learned(link, name, ns[name]))
     return ns
@@ -212,7 +200,7 @@ def _execute(link: _Link, start: Start) -> Done:
             code = compile(start.code, POLICY_FILE, "exec")
         else:
             ns.update(_namespace(link, printer, start))
-            tree = _strip_allowed_imports(ast.parse(start.code, filename=POLICY_FILE))
+            tree = strip_allowed_imports(ast.parse(start.code, filename=POLICY_FILE))
             code = compile(tree, POLICY_FILE, "exec")
         exec(code, ns)
     except WallTimeout as exc:

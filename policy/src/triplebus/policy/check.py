@@ -36,6 +36,7 @@ from triplebus.policy.names import (
     NUMPY_SUBMODULE_MEMBERS,
     SAFE_BUILTIN_NAMES,
     SAFE_EXCEPTION_NAMES,
+    strip_allowed_imports,
 )
 from triplebus.schemas.errors import TriplebusError
 
@@ -419,15 +420,3 @@ def check_api_source(
     if len(body) != 1 or not isinstance(body[0], ast.FunctionDef) or body[0].name != name:
         return [Violation(1, 0, f"a learned API must be exactly one `def {name}(...)`")]
     return []
-
-
-def strip_allowed_imports(tree: ast.Module) -> ast.Module:
-    """Replace the allowed (no-op) imports by `pass`, keeping line numbers, for compilation."""
-    for node in ast.walk(tree):
-        for field in ("body", "orelse", "finalbody"):
-            stmts = getattr(node, field, None)
-            if isinstance(stmts, list):
-                for i, stmt in enumerate(stmts):
-                    if isinstance(stmt, ast.Import):
-                        stmts[i] = ast.copy_location(ast.Pass(), stmt)
-    return tree

@@ -1,10 +1,12 @@
-"""What policy code may name: builtins, exceptions, `np` and `math` members (pure data).
+"""What policy code may name: builtins, exceptions, `np` and `math` members, imports.
 
 The static check refuses every other name, and the policy process builds exactly these and
 nothing else into a program's namespace, so the two layers enforce one list.
 """
 
 from __future__ import annotations
+
+import ast
 
 __all__ = [
     "ALLOWED_MODULE_IMPORTS",
@@ -15,6 +17,7 @@ __all__ = [
     "NUMPY_TYPES",
     "SAFE_BUILTIN_NAMES",
     "SAFE_EXCEPTION_NAMES",
+    "strip_allowed_imports",
 ]
 
 SAFE_EXCEPTION_NAMES: frozenset[str] = frozenset(
@@ -87,3 +90,17 @@ NUMPY_DTYPES: frozenset[str] = frozenset(
 )  # fmt: skip
 """Spellings of a dtype that policy code may write (`dtype=`, `.astype(...)`): numbers and
 booleans only. Object, void, string and datetime dtypes are how numpy reaches raw memory."""
+
+
+def strip_allowed_imports(tree: ast.Module) -> ast.Module:
+    """Replace the allowed imports (no-ops: `np` and `math` are provided) by `pass`, keeping
+    line numbers, for compilation. Here, beside the list of what may be imported, because the
+    policy process needs it and may load nothing beyond the standard library and numpy."""
+    for node in ast.walk(tree):
+        for field in ("body", "orelse", "finalbody"):
+            stmts = getattr(node, field, None)
+            if isinstance(stmts, list):
+                for i, stmt in enumerate(stmts):
+                    if isinstance(stmt, ast.Import):
+                        stmts[i] = ast.copy_location(ast.Pass(), stmt)
+    return tree
