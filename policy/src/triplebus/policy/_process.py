@@ -34,12 +34,15 @@ from triplebus.policy._facade import (
 from triplebus.policy.api import API_RETURNS, BUILTIN_API_NAMES
 from triplebus.policy.names import strip_allowed_imports
 from triplebus.policy.wire import (
+    MAX_MESSAGE,
+    MAX_PRINTED,
     Call,
     Done,
     Enter,
     Raise,
     Ret,
     Start,
+    numbers,
     read_frame,
     write_frame,
 )
@@ -48,9 +51,7 @@ __all__ = ["MAX_START_FRAME", "POLICY_FILE", "CpuLimit", "RobotError", "WallTime
 
 POLICY_FILE = "<policy>"
 MAX_START_FRAME = 4 << 20
-_MAX_PRINT = 64 * 1024
 _MAX_REPLY_FRAME = 64 * 1024
-_MAX_MESSAGE = 4000
 
 
 class WallTimeout(BaseException):
@@ -81,23 +82,12 @@ def _on_xcpu(signum: int, frame: FrameType | None) -> None:
     raise CpuLimit()
 
 
-def _plain(value: Any) -> Any:
-    # Arguments cross to the robot as JSON: numeric arrays and numpy scalars become numbers.
-    if isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        raise TypeError(f"an array of dtype {value.dtype} cannot be passed to the robot")
-    raise TypeError(f"a {type(value).__name__} cannot be passed to the robot")
-
-
 class _Link:
     """The program's end of the pipe pair to the robot."""
 
     def __init__(self, rfd: int, wfd: int) -> None:
         self.rfd, self.wfd = rfd, wfd
-        self.encode = msgspec.json.Encoder(enc_hook=_plain).encode
+        self.encode = msgspec.json.Encoder(enc_hook=numbers).encode
         self.decode = msgspec.json.Decoder(Ret | Raise).decode
 
     def send(self, msg: Call | Enter | Done) -> None:
@@ -188,7 +178,7 @@ def _namespace(link: _Link, printer: Printer, start: Start) -> dict[str, Any]:
 
 
 def _execute(link: _Link, start: Start) -> Done:
-    printer = Printer(_MAX_PRINT)
+    printer = Printer(MAX_PRINTED)
     budget = max(1.0, start.timeout_s)
     kind, message, line = "", "", None
     # Every program starts from the same random state on every worker: runs are reproducible.
@@ -233,7 +223,7 @@ def _execute(link: _Link, start: Start) -> Done:
     return Done(
         ok=not kind,
         error_kind=kind,
-        error_message=message[:_MAX_MESSAGE],
+        error_message=message[:MAX_MESSAGE],
         error_line=line,
         printed=printer.text(),
     )

@@ -18,8 +18,11 @@ import time
 from typing import Any
 
 import msgspec
+import numpy as np
 
 __all__ = [
+    "MAX_MESSAGE",
+    "MAX_PRINTED",
     "Call",
     "Done",
     "Enter",
@@ -29,12 +32,30 @@ __all__ = [
     "Ret",
     "Start",
     "ToPolicy",
+    "numbers",
     "read_frame",
     "read_frame_before",
     "write_frame",
 ]
 
 _LEN = struct.Struct("<I")
+
+MAX_PRINTED = 64 * 1024
+"""Characters of a program's output a report carries (the program caps it, the robot again)."""
+
+MAX_MESSAGE = 4000
+"""Characters of an error message a report or a `Raise` carries."""
+
+
+def numbers(value: Any) -> Any:
+    """msgspec `enc_hook` of both sides: numeric arrays and numpy scalars cross as numbers."""
+    if isinstance(value, np.ndarray) and value.dtype.kind in "biuf":
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        raise TypeError(f"an array of dtype {value.dtype} cannot be passed to the robot")
+    raise TypeError(f"a {type(value).__name__} cannot be passed to the robot")
 
 
 class Start(msgspec.Struct, frozen=True, tag="start"):

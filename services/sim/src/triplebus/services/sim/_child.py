@@ -33,9 +33,10 @@ import time
 from typing import Any
 
 import msgspec
-import numpy as np
 from triplebus.policy.api import BUILTIN_API_NAMES
 from triplebus.policy.wire import (
+    MAX_MESSAGE,
+    MAX_PRINTED,
     Call,
     Done,
     Enter,
@@ -44,6 +45,7 @@ from triplebus.policy.wire import (
     Raise,
     Ret,
     Start,
+    numbers,
     read_frame_before,
     write_frame,
 )
@@ -71,8 +73,6 @@ from triplebus.services.sim._world import SimWorld
 __all__ = ["PolicyRunner", "main"]
 
 _MAX_FRAME = 1 << 20  # a call's arguments or a Done with 64 KiB of output fit many times over
-_MAX_PRINT = 64 * 1024
-_MAX_MESSAGE = 4000
 _REPORT_GRACE_S = 1.0  # time a program has past its budget to report its own timeout
 _ZYGOTE_START_S = 30.0
 _CONTROL_TIMEOUT_S = 5.0
@@ -82,14 +82,6 @@ _CHILD_KINDS = frozenset(
     {"", "timeout", "cpu_limit", "syntax", "recursion", "memory", "name_error",
      "runtime_error", "api_usage", "unknown_object", "unreachable", "unknown_scene", "sim"}
 )  # fmt: skip
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"cannot send a {type(value).__name__}")
 
 
 class _Refused(Exception):
@@ -115,7 +107,7 @@ class PolicyRunner:
         self._ctrl: socket.socket | None = None
         self._stderr = b""
         self._drainer: threading.Thread | None = None
-        self._encode = msgspec.json.Encoder(enc_hook=_plain).encode
+        self._encode = msgspec.json.Encoder(enc_hook=numbers).encode
         self._decode = msgspec.json.Decoder(FromPolicy).decode
 
     # --- the zygote ------------------------------------------------------------------------
@@ -258,7 +250,7 @@ class PolicyRunner:
             os.close(c2p_r)
         kind, message, line, printed = worker_kind, worker_message, None, ""
         if done is not None:
-            printed = done.printed[:_MAX_PRINT]
+            printed = done.printed[:MAX_PRINTED]
             if not worker_kind:
                 kind, message, line = done.error_kind, done.error_message, done.error_line
                 if kind not in _CHILD_KINDS:
@@ -272,7 +264,7 @@ class PolicyRunner:
         return ExecReply(
             ok=not kind,
             error_kind=kind,
-            error_message=message[:_MAX_MESSAGE],
+            error_message=message[:MAX_MESSAGE],
             error_line=line,
             api_calls=api.calls if api is not None else [],
             said=api.said if api is not None else [],
@@ -337,7 +329,7 @@ class PolicyRunner:
 
     def _raise(self, kind: str, message: str) -> bytes:
         # Bounded, so that the reply always fits the policy process's reply cap.
-        return self._encode(Raise(kind=kind, message=message[:_MAX_MESSAGE]))
+        return self._encode(Raise(kind=kind, message=message[:MAX_MESSAGE]))
 
 
 def _death(status: Any) -> tuple[str, str]:
