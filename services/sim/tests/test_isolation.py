@@ -18,37 +18,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from native_payload import EPILOGUE, PRELUDE
 from triplebus.policy.wire import Start
 from triplebus.services.sim import Sandbox
 from triplebus.services.sim._child import PolicyRunner
 from triplebus.services.sim._isolation import SANDBOX_UID, root_entries, zygote_command
-
-# A prelude for payloads: `probe(name, fn)` records the result or the errno of one attempt.
-PRELUDE = """
-import ctypes, errno, json, os
-libc = ctypes.CDLL(None, use_errno=True)
-results = {}
-def probe(name, fn):
-    try:
-        results[name] = ["ok", repr(fn())]
-    except OSError as exc:
-        results[name] = ["err", errno.errorcode.get(exc.errno, str(exc.errno))]
-    except Exception as exc:
-        results[name] = ["exc", type(exc).__name__ + ": " + str(exc)]
-class Rlimit(ctypes.Structure):
-    _fields_ = [("cur", ctypes.c_uint64), ("max", ctypes.c_uint64)]
-def set_limit(resource, value):
-    # straight to libc (and so to prlimit64), not through Python's checks
-    value = ctypes.c_uint64(value).value
-    return c_call(libc.setrlimit, resource, ctypes.byref(Rlimit(value, value)))
-def c_call(fn, *args):
-    rc = fn(*args)
-    if rc == -1:
-        e = ctypes.get_errno()
-        raise OSError(e, os.strerror(e))
-    return rc
-"""
-EPILOGUE = "\nprint(json.dumps(results))\n"
 
 
 def run_payload(runner: PolicyRunner | Sandbox, body: str, timeout_s: float = 10.0) -> Any:

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import pytest
+from native_payload import EPILOGUE, PRELUDE
 from triplebus.policy.wire import Start
 from triplebus.schemas import ApiDef
 from triplebus.services.sim import Sandbox, SimWorld
@@ -25,27 +26,6 @@ from triplebus.services.sim._api import RobotAPI
 from triplebus.services.sim._child import PolicyRunner
 from triplebus.services.sim._errors import SandboxError
 from triplebus.services.sim._protocol import ExecReply
-
-# Same prelude as test_isolation.py: `probe(name, fn)` records the result or the errno.
-PRELUDE = """
-import ctypes, errno, json, os
-libc = ctypes.CDLL(None, use_errno=True)
-results = {}
-def probe(name, fn):
-    try:
-        results[name] = ["ok", repr(fn())]
-    except OSError as exc:
-        results[name] = ["err", errno.errorcode.get(exc.errno, str(exc.errno))]
-    except Exception as exc:
-        results[name] = ["exc", type(exc).__name__ + ": " + str(exc)]
-def c_call(fn, *args):
-    rc = fn(*args)
-    if rc == -1:
-        e = ctypes.get_errno()
-        raise OSError(e, os.strerror(e))
-    return rc
-"""
-EPILOGUE = "\nprint(json.dumps(results))\n"
 
 # For payloads that speak the wire protocol themselves: the program's two pipe ends, and a raw
 # fcntl (full 64-bit arguments, not glibc's).
