@@ -1,0 +1,49 @@
+"""The rendered prompt bytes of fixed requests are the ones recorded before the prompts moved.
+
+Recorded logs replay by prompt content (the replay backend matches the rendered messages), so
+any change to what a role renders for the same request must be a new prompt version, never an
+edit of an existing one. `tests/data/prompt_golden.json` holds 24 requests (handcrafted ones
+with every prompt section, each solver version, and the requests of a demo run) with the
+messages, version label and answer schema they rendered to.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import pytest
+from triplebus.runtime.llm import prompt_version, render_prompt, response_schema
+from triplebus.schemas import CritiqueRequest, SimplifyRequest, SolveRequest, SummarizeRequest
+
+_GOLDEN = json.loads((Path(__file__).parent / "data" / "prompt_golden.json").read_text("utf-8"))
+_REQUEST = SimplifyRequest | SolveRequest | SummarizeRequest | CritiqueRequest
+
+
+@pytest.mark.parametrize(
+    "case",
+    _GOLDEN["cases"],
+    ids=[f"{i}-{c['role']}.{c['version']}" for i, c in enumerate(_GOLDEN["cases"])],
+)
+def test_rendered_prompt_is_byte_identical(case: dict[str, Any]) -> None:
+    request = msgspec.convert(case["request"], _REQUEST)
+    role, version = case["role"], case["version"]
+    messages = render_prompt(role, request, version=version)
+    assert [{"role": m.role, "content": m.content} for m in messages] == case["messages"]
+    assert prompt_version(role, version) == case["prompt_version"]
+    assert response_schema(role) == case["response_schema"]
+
+
+def test_the_golden_file_covers_every_role_and_solver_version() -> None:
+    pairs = {(c["role"], c["version"]) for c in _GOLDEN["cases"]}
+    assert pairs >= {
+        ("simplifier", "v1"),
+        ("solver", "v1"),
+        ("solver", "cfr"),
+        ("solver", "fltrnn"),
+        ("solver", "voyager"),
+        ("summarizer", "v1"),
+        ("critic", "v1"),
+    }
