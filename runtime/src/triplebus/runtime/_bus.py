@@ -209,11 +209,20 @@ class PeerTable:
 
 
 class Pending:
-    """Requests awaiting replies, by request msg_id."""
+    """Requests awaiting replies, by request msg_id, each bound to the instance it went to.
+
+    A reply completes a request only when it answers that request (`parent_id`), arrived on
+    the reply key of the instance the request was sent to, and names that instance as its
+    sender. A reply from anyone else, even one carrying the right id, is refused and leaves
+    the request waiting for its own (`foreign` counts them). On a bus with access control
+    the key is what the router vouches for: only the role's identity may publish on
+    `rpc/<role>/*/rep` (see `triplebus.runtime.access`).
+    """
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._by_id: dict[str, tuple[str, str, Future[Message]]] = {}
+        self.foreign = 0
 
     def add(self, msg_id: str, role: str, instance: str) -> Future[Message]:
         fut: Future[Message] = Future()
@@ -225,11 +234,32 @@ class Pending:
         with self._lock:
             self._by_id.pop(msg_id, None)
 
-    def resolve(self, reply: Message) -> bool:
-        """Complete the request a reply answers; False if nobody here asked."""
+    def resolve(self, reply: Message, role: str, instance: str) -> bool:
+        """Complete the request `reply` answers, if `instance` of `role` (the reply key it
+        came on) is where that request went and the reply's sender; False otherwise (nobody
+        here asked, or the reply is foreign)."""
+        rid = reply.header.parent_id
         with self._lock:
-            entry = self._by_id.pop(reply.header.parent_id, None)
-        if entry is None:
+            entry = self._by_id.get(rid)
+            if entry is None:
+                return False
+            if (entry[0], entry[1]) != (role, instance) or reply.header.sender != instance:
+                self.foreign += 1
+                foreign = entry
+            else:
+                del self._by_id[rid]
+                foreign = None
+        if foreign is not None:
+            log.warning(
+                "refused a %s from %r on %s/%s's reply key for request %s, which went to %s/%s",
+                type(reply).__name__,
+                reply.header.sender,
+                role,
+                instance,
+                rid,
+                foreign[0],
+                foreign[1],
+            )
             return False
         fut = entry[2]
         if not fut.done():

@@ -178,6 +178,10 @@ class FakeBus:
         self.network.send(topic.key, msgspec.json.encode(msg))
 
     def subscribe(self, topic: Topic, callback: Callable[[Any], None]) -> _FakeSub:
+        return self._subscribe_keyed(topic, lambda _key, msg: callback(msg))
+
+    def _subscribe_keyed(self, topic: Topic, callback: Callable[[str, Any], None]) -> _FakeSub:
+        """As `subscribe`, and the callback is also given the key each message came on."""
         decode = msgspec.json.Decoder(topic.type).decode
         expected = schema_name(topic.type)
 
@@ -198,7 +202,7 @@ class FakeBus:
                     ),
                 )
                 return
-            callback(msg)
+            callback(key, msg)
 
         sub = _FakeSub(self.network, topic.key, deliver)
         self.network._subscribe(sub)
@@ -243,10 +247,11 @@ class FakeBus:
         if role not in self._reply_roles:
             self._reply_roles.add(role)
 
-            def resolve(reply: Message) -> None:
-                self._pending.resolve(reply)
+            def resolve(key: str, reply: Message, role: str = role) -> None:
+                # As `Node`: bound to the instance whose reply key it came on.
+                self._pending.resolve(reply, role, key.split("/")[-2])
 
-            self.subscribe(topics.rpc_reply_pattern(self.ns, role), resolve)
+            self._subscribe_keyed(topics.rpc_reply_pattern(self.ns, role), resolve)
 
         msg = unguessable(msg)
 

@@ -677,15 +677,15 @@ class Node:
             expected = schema_name(topic.type)
 
             def on_sample(sample: Any) -> None:
+                key = str(sample.key_expr)
                 payload = sample.payload.to_bytes()
                 try:
                     reply = decode(payload)
                 except msgspec.DecodeError as exc:
-                    self._malformed(
-                        DecodeError(str(sample.key_expr), expected, str(exc), len(payload))
-                    )
+                    self._malformed(DecodeError(key, expected, str(exc), len(payload)))
                     return
-                self._pending.resolve(reply)
+                # rpc/<role>/<instance>/rep: the instance whose reply key it came on.
+                self._pending.resolve(reply, role, key.split("/")[-2])
 
             self._reply_subs[role] = self._declare(topic.key, each_sample(on_sample))
 
