@@ -7,12 +7,13 @@ from pathlib import Path
 import pytest
 
 _REPO = Path(__file__).resolve().parent
-_LDIP = _REPO.parent / "shared" / "ldip" / "LDIP1_v1.json"
+LDIP_FIXTURE = _REPO / "tests" / "data" / "ldip_fixture.json"
+"""20 LDIP-format tasks made by `triplebus bench generate` (the command: tests/data/README.md)."""
 
 
 @pytest.fixture(scope="session")
 def ldip_file() -> Path:
-    """The published LDIP1_v1 task file (read in place, never copied into the repo)."""
-    if not _LDIP.is_file():
-        pytest.skip(f"LDIP task file not found at {_LDIP}: ../shared is absent in this clone")
-    return _LDIP
+    """A small LDIP-format task file shipped in the repo (every family, every complexity level,
+    every kind of implicit reference), read in place. Calibration against the published
+    LDIP1_v1 file is `triplebus bench calibrate`, not a test (docs/DEVELOPING.md)."""
+    return LDIP_FIXTURE

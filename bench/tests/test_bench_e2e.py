@@ -1,5 +1,6 @@
-"""One small benchmark through real processes: LDIP1's first tasks, rules backend, one sim
-worker; outputs (JSONL, JSON, MCAP, report) and resuming after a simulated crash."""
+"""One small benchmark through real processes: the first tasks of the shipped LDIP-format
+file, rules backend, one sim worker; outputs (JSONL, JSON, MCAP, report) and resuming after a
+simulated crash."""
 
 from __future__ import annotations
 
@@ -47,7 +48,7 @@ def test_small_run_outputs_and_resume(
     figures = json.loads(capsys.readouterr().out)
     assert figures["tasks"] == 3 and figures["episodes"] == 3
     overall = figures["methods"]["triple-s"]["overall"]
-    # LDIP1's first three tasks are within what the rules planner handles: all succeed.
+    # The file's first three tasks are within what the rules planner handles: all succeed.
     assert overall["tasks"] == 3 and overall["sr"] == 1.0
     assert "overall_published" in figures["methods"]["triple-s"]
 

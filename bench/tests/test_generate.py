@@ -125,3 +125,19 @@ def test_same_seed_same_suite_and_cli(tmp_path: Path) -> None:
     first = json.loads(out.read_text(encoding="utf-8"))
     again = generate_suite(n=10, seed=5, scene="observable", vocab="train", workers=1)
     assert [t["instruction"] for t in first] == [t["instruction"] for t in again]
+
+
+@pytest.mark.slow
+def test_the_shipped_fixture_is_what_the_generator_writes(ldip_file: Path, tmp_path: Path) -> None:
+    # The command in tests/data/README.md, written elsewhere: byte for byte the shipped file.
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    register_bench(parser.add_subparsers())
+    out = tmp_path / "ldip_fixture.json"
+    args = parser.parse_args(
+        ["generate", "--scene", "observable", "--vocab", "train", "--n", "20", "--seed", "6",
+         "--out", str(out)]
+    )  # fmt: skip
+    assert args.func(args) == 0
+    assert out.read_bytes() == ldip_file.read_bytes()

@@ -54,7 +54,8 @@ def test_api_calls_and_level_grow_with_length_and_implication() -> None:
     )
 
 
-def test_levels_cover_the_published_suite(ldip_file: Path) -> None:
+def test_levels_cover_the_shipped_suite(ldip_file: Path) -> None:
+    # The shipped file was picked to hold every level (LDIP1_v1's: `triplebus bench calibrate`).
     tasks = json.loads(ldip_file.read_text(encoding="utf-8"))
     levels = {complexity(t["instruction"], t["code"]).level for t in tasks}
     assert levels == set(LEVELS)

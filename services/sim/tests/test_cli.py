@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from triplebus.policy.scoring import parse_goal, state_error
 from triplebus.services.sim import cli
 
 
@@ -153,11 +154,11 @@ def test_exec_interpreter_changes_do_not_carry_over(
 
 
 @pytest.mark.slow
-def test_reground_a_slice_of_ldip1(
+def test_reground_a_task_file(
     ldip_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     tasks = json.loads(ldip_file.read_text())
-    picked = [tasks[i] for i in (0, 5, 17, 40, 66, 82, 118, 126, 172, 220)]
+    picked = tasks[:10]
     small = tmp_path / "small.json"
     small.write_text(json.dumps(picked))
     goals = tmp_path / "goals.json"
@@ -165,9 +166,14 @@ def test_reground_a_slice_of_ldip1(
                      "--chain", "4"])  # fmt: skip
     figures = json.loads(capsys.readouterr().out)
     assert code == 0 and figures["executed"] == 10 and figures["failures"] == []
-    assert figures["fidelity"]["n"] == 10
-    # The published goals of these tasks are matched within the success threshold.
-    assert figures["fidelity"]["match_rate"] >= 0.8
-    assert figures["chained"][0]["index"] == 4
+    # The file was generated in this simulator: its goals are the states the codes reach.
+    fidelity = figures["fidelity"]
+    assert fidelity["n"] == 10 and fidelity["match_rate"] == 1.0 and fidelity["mean_l1"] < 1e-9
+    assert [c["index"] for c in figures["chained"]] == [4]
+    assert figures["chained"][0]["reset_l1"] < 1e-9
+    assert figures["chained"][0]["chained_l1"] is not None
     written = json.loads(goals.read_text())
-    assert len(written) == 10 and json.loads(written[0]["goal_pos"])["gripper_state"] == "close"
+    assert len(written) == 10
+    for w, t in zip(written, picked, strict=True):
+        error = state_error(parse_goal(w["goal_pos"]), parse_goal(t["goal_pos"]))
+        assert error < 1e-9, t["instruction"]

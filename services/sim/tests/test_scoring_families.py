@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 from triplebus.policy.scoring import (
@@ -108,14 +109,12 @@ def test_family_classifier(instruction: str, family: str) -> None:
     assert family in FAMILIES
 
 
-def test_family_counts_on_ldip1(ldip_file) -> None:  # type: ignore[no-untyped-def]
+def test_families_of_a_generated_file(ldip_file: Path) -> None:
     tasks = json.loads(ldip_file.read_text())
-    families = [classify_family(t["instruction"]) for t in tasks]
-    counts = {f: families.count(f) for f in FAMILIES}
-    # LDIP.md's approximate counts for the families that are unambiguous from the text.
-    assert counts["open_close_reset"] == 4
-    assert counts["gripper_move"] == 24
-    assert counts["move_to_object"] == 26
-    assert counts["pick_up"] == 12
-    assert counts["place_middle"] == 4
-    assert counts["put_in_mug"] == 16
+    assert {t["family"] for t in tasks} == set(FAMILIES)
+    # The generator knows each task's family; the classifier reads only the text. A combined
+    # task may read as one of its clauses; every other task is classified as it was generated.
+    # (LDIP1_v1's published family counts: `triplebus bench calibrate`.)
+    for t in tasks:
+        if t["family"] != "combined":
+            assert classify_family(t["instruction"]) == t["family"], t["instruction"]

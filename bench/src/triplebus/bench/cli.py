@@ -1,4 +1,4 @@
-"""`triplebus bench ldip FILE.json` and `triplebus bench generate`.
+"""`triplebus bench ldip FILE.json`, `triplebus bench generate` and `triplebus bench calibrate`.
 
 Import-light on purpose: the umbrella CLI imports this module for every command, so the
 runner, the generator, matplotlib and the sim are imported inside the command functions.
@@ -143,8 +143,36 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+_PUBLISHED = Path("../shared/ldip/LDIP1_v1.json")
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from triplebus.bench.calibrate import calibrate
+
+    console = Console(stderr=True)
+    path = Path(args.file)
+    if not path.is_file():
+        console.print(f"[red]task file {path} not found; give the LDIP file's path[/]")
+        return 2
+    with console.status(f"re-grounding {path.name}"):
+        result = calibrate(path, workers=args.workers)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        f = result["fidelity"]
+        print(
+            f"{path.name}: {result['tasks']} tasks ({result['kind']}), goals within the "
+            f"success threshold {f['match_rate']:.1%} (mean L1 {f['mean_l1']:.4f}), "
+            f"{result['wall_time_s']:.1f} s"
+        )
+        for c in result["checks"]:
+            print(f"  {'ok  ' if c['ok'] else 'FAIL'} {c['name']}: {c['detail']}")
+    return 0 if result["ok"] else 1
+
+
 def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Add `ldip` and `generate` to `triplebus bench`."""
+    """Add `ldip`, `generate` and `calibrate` to `triplebus bench`."""
     p = sub.add_parser(
         "ldip",
         help="an LDIP-format task file through the full pipeline (SR / Err / ESR)",
@@ -242,3 +270,23 @@ def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--out", required=True, help="output FILE.json")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=_generate)
+
+    p = sub.add_parser(
+        "calibrate",
+        help="check the simulator and classifiers against an LDIP file (the published one)",
+        description="Re-ground every task of an LDIP-format file and check it: every reference "
+        "program executes; for the published LDIP1_v1 file, every final state is the recorded "
+        "one, the goals match the published ones at least as well as when last measured, and "
+        "the family counts and complexity levels are LDIP1's; for a generated file, the goals "
+        "are the simulator's own and the family classifier agrees with the generator. Exit "
+        "status 1 when a check fails.",
+    )
+    p.add_argument(
+        "file",
+        nargs="?",
+        default=str(_PUBLISHED),
+        help=f"LDIP-format JSON, read in place (default {_PUBLISHED})",
+    )
+    p.add_argument("--workers", type=int, default=2, help="sandboxes re-grounding the goals")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_calibrate)
