@@ -16,6 +16,7 @@ import msgspec
 from triplebus.runtime import BusConfig
 
 PEER = Path(__file__).with_name("peer_proc.py")
+GATE = Path(__file__).with_name("gate_proc.py")
 
 
 def free_port() -> int:
@@ -98,6 +99,12 @@ class Proc:
                 f.close()
         return code
 
+    def send(self, line: str) -> None:
+        """Write one line to the child's stdin (`gate_proc.py` opens its gate on "open")."""
+        assert self.popen.stdin is not None
+        self.popen.stdin.write(line + "\n")
+        self.popen.stdin.flush()
+
     def kill9(self) -> None:
         self.popen.kill()
         self.popen.wait(10)
@@ -107,6 +114,12 @@ def peer(mode: str, role: str, instance: str, bus: BusConfig) -> Proc:
     return Proc(
         [sys.executable, str(PEER), mode, role, instance, msgspec.json.encode(bus).decode()]
     )
+
+
+def gated_sim(instance: str, bus: BusConfig, max_queued_per_sender: int = 32) -> Proc:
+    """A sim whose code "block" holds its one handler thread until `proc.send("open")`."""
+    bus_json = msgspec.json.encode(bus).decode()
+    return Proc([sys.executable, str(GATE), instance, bus_json, str(max_queued_per_sender)])
 
 
 def jline(line: str) -> dict[str, Any]:

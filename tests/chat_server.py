@@ -1,7 +1,9 @@
 """A real OpenAI-compatible chat-completions server on loopback, scripted for tests.
 
-Each model name answers with a fenced policy that names the model, after a per-model delay,
-so a test can tell which model answered each request and hold requests in flight.
+Each model name answers with a fenced policy that names the model, so a test can tell which
+model answered each request. A model named in `held` is gated: its requests are received (and
+counted) at once but not answered until the test calls `release(model)`, so a test holds
+requests in flight for exactly as long as it needs, whatever the machine's speed.
 """
 
 from __future__ import annotations
@@ -9,13 +11,18 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Iterable
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
+HOLD_LIMIT_S = 120.0
+"""A held request is answered after this long even if never released (a failed test must not
+leave a server thread behind forever)."""
+
 
 class ChatServer:
-    def __init__(self, delays: dict[str, float]) -> None:
-        self.delays = delays
+    def __init__(self, held: Iterable[str] = ()) -> None:
+        self.gates = {model: threading.Event() for model in held}
         self.received: list[str] = []
         self.cond = threading.Condition()
         server = self
@@ -30,7 +37,9 @@ class ChatServer:
                 with server.cond:
                     server.received.append(model)
                     server.cond.notify_all()
-                time.sleep(server.delays.get(model, 0.0))
+                gate = server.gates.get(model)
+                if gate is not None:
+                    gate.wait(HOLD_LIMIT_S)
                 text = f"Answering as {model}.\n```python\npri.say('answered by {model}')\n```"
                 out = json.dumps(
                     {
@@ -60,11 +69,18 @@ class ChatServer:
         self._thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
         self._thread.start()
 
-    def wait_received(self, n: int, timeout: float = 20.0) -> bool:
+    def wait_received(self, n: int, timeout: float = 30.0) -> bool:
+        """Wait (bounded) until `n` requests in all have arrived, held or not."""
         with self.cond:
             return self.cond.wait_for(lambda: len(self.received) >= n, timeout)
 
+    def release(self, model: str) -> None:
+        """Answer the held requests of `model`, and every later one at once."""
+        self.gates[model].set()
+
     def close(self) -> None:
+        for gate in self.gates.values():
+            gate.set()
         self.httpd.shutdown()
         self.httpd.server_close()
         self._thread.join(5)

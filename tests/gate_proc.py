@@ -1,4 +1,4 @@
-"""A sim node with a gate, run as a separate process by the request-scheduling tests.
+"""A sim node with a gate, run as a separate process by the cross-process tests.
 
     python gate_proc.py INSTANCE BUS_JSON MAX_QUEUED_PER_SENDER
 

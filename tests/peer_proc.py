@@ -1,7 +1,6 @@
 """A small triplebus node run as a separate process by the cross-process tests.
 
-    python peer_proc.py serve ROLE INSTANCE BUS_JSON     answer ExecuteRequests ("sleep:S" says
-                                                         "started", then sleeps)
+    python peer_proc.py serve ROLE INSTANCE BUS_JSON     answer ExecuteRequests
     python peer_proc.py listen ROLE INSTANCE BUS_JSON    print every Status on the namespace
     python peer_proc.py ask ROLE INSTANCE BUS_JSON       ask one sim for an ExecuteResult, print it
 
@@ -14,7 +13,6 @@ from __future__ import annotations
 import json
 import sys
 import threading
-import time
 
 import msgspec
 from triplebus.runtime import BusConfig, Node, NodeConfig
@@ -33,9 +31,6 @@ def main() -> None:
 
         def handle(req: Message) -> Message:
             assert isinstance(req, ExecuteRequest)
-            if req.code.startswith("sleep:"):
-                out({"started": req.header.msg_id})
-                time.sleep(float(req.code.split(":")[1]))
             out({"handled": req.header.msg_id})
             return ExecuteResult(header=node.header(parent=req), ok=True, worker=instance)
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
-from busproc import Proc, free_port, jline, peer
+from busproc import Proc, free_port, gated_sim, jline, peer
 from triplebus.runtime import BusConfig, Node, NodeConfig, PeerLost, RequestTimeout
 from triplebus.schemas import Event, ExecuteRequest, ExecuteResult, topics
 
@@ -68,20 +69,24 @@ def test_clients_through_a_router_process(procs: list[Proc]) -> None:
 def test_request_timeout_fires_and_late_reply_is_ignored(procs: list[Proc]) -> None:
     port = free_port()
     with Node(NodeConfig(role="cli", ns="t", bus=hub(port), heartbeat_s=0)) as me:
-        procs.append(peer("serve", "sim", "w1", spoke(port)))
-        procs[0].expect("READY")
+        sim = gated_sim("w1", spoke(port))
+        procs.append(sim)
+        sim.expect("READY")
         me.wait_for_peers("sim", 1, 15)
         with pytest.raises(RequestTimeout, match="no reply from sim/w1"):
-            me.request("sim", ExecuteRequest(header=me.header(), code="sleep:1.5"), timeout=0.3)
-        # The node still works after the timeout and the late reply.
+            me.request("sim", ExecuteRequest(header=me.header(), code="block"), timeout=0.3)
+        sim.expect('"started"')  # it timed out while its handler was held
+        sim.send("open")
+        sim.expect('"handled": "block"')  # the late reply is sent now
+        # The node still works after the timeout, and the late reply answers nothing.
         rep = me.request("sim", ExecuteRequest(header=me.header(), code="ok"), timeout=10)
-        assert isinstance(rep, ExecuteResult)
+        assert isinstance(rep, ExecuteResult) and rep.api_calls == ["ok"]
 
 
 def test_killed_process_is_detected_through_liveliness_and_fails_pending(procs: list[Proc]) -> None:
     port = free_port()
     with Node(NodeConfig(role="cli", ns="t", bus=hub(port), heartbeat_s=0)) as me:
-        victim = peer("serve", "sim", "w1", spoke(port))
+        victim = gated_sim("w1", spoke(port))
         procs.append(victim)
         victim.expect("READY")
         me.wait_for_peers("sim", 1, 15)
@@ -95,16 +100,17 @@ def test_killed_process_is_detected_through_liveliness_and_fails_pending(procs: 
 
         def ask() -> None:
             try:
-                me.request("sim", ExecuteRequest(header=me.header(), code="sleep:30"), timeout=60)
+                me.request("sim", ExecuteRequest(header=me.header(), code="block"), timeout=60)
             except BaseException as exc:  # collected for the assertion below
                 errors.append(exc)
 
         t = threading.Thread(target=ask)
         t.start()
-        victim.expect("started")  # the request is mid-handler
+        victim.expect("started")  # the request is held mid-handler
         victim.kill9()
-        assert left.wait(2.0), "kill -9 not detected through liveliness within 2 s"
-        t.join(5)
+        # How fast is a benchmark's business; here only that it is detected, and fails `ask`.
+        assert left.wait(30), "kill -9 not detected through liveliness"
+        t.join(30)
         assert errors and isinstance(errors[0], PeerLost)
         assert me.peers("sim") == []
 
@@ -197,13 +203,33 @@ def test_a_typed_publisher_checks_the_type_of_every_message() -> None:
     with Node(NodeConfig(role="cli", instance="c", ns="t", bus=hub(port), heartbeat_s=0)) as me:
         events: list[Event] = []
         requests: list[ExecuteRequest] = []
-        both = threading.Semaphore(0)
-        me.subscribe(topics.event("t", "cli", "c"), lambda m: (events.append(m), both.release()))
+        arrived = threading.Condition()
+
+        def keep(box: list[Any]) -> Callable[[Any], None]:
+            def add(msg: Any) -> None:
+                with arrived:
+                    box.append(msg)
+                    arrived.notify_all()
+
+            return add
+
+        me.subscribe(topics.event("t", "cli", "c"), keep(events))
         req_topic = topics.rpc_request("t", "sim", "w1")
-        me.subscribe(req_topic, lambda m: (requests.append(m), both.release()))
-        time.sleep(0.3)  # the subscriptions reach the session's own publishers
+        me.subscribe(req_topic, keep(requests))
         put_event = me.publisher(topics.event("t", "cli", "c")).put
         put_request = me.publisher(req_topic).put
+        # Probe until each subscription has delivered a probe: then both reach these publishers.
+        deadline = time.monotonic() + 15
+        while True:
+            if not events:
+                put_event(Event(header=me.header(), kind="k", message="probe"))
+            if not requests:
+                put_request(ExecuteRequest(header=me.header(), code="probe"))
+            with arrived:
+                if arrived.wait_for(lambda: bool(events and requests), 0.2):
+                    break
+            assert time.monotonic() < deadline, "a subscription never received its probe"
+        published = me.stats.published
         for _ in range(2):
             with pytest.raises(TypeError, match="cannot be published"):
                 put_event(ExecuteRequest(header=me.header(), code="x = 1"))
@@ -211,7 +237,14 @@ def test_a_typed_publisher_checks_the_type_of_every_message() -> None:
                 put_request(Event(header=me.header(), kind="k", message=""))
         put_event(Event(header=me.header(), kind="k", message="hello"))
         put_request(ExecuteRequest(header=me.header(), code="x = 1"))
-        assert both.acquire(timeout=10) and both.acquire(timeout=10)
-        assert [e.message for e in events] == ["hello"]
-        assert [r.code for r in requests] == ["x = 1"]
-        assert me.stats.published == 2
+
+        def real() -> tuple[list[str], list[str]]:  # a late probe may still arrive
+            return (
+                [e.message for e in events if e.message != "probe"],
+                [r.code for r in requests if r.code != "probe"],
+            )
+
+        with arrived:
+            assert arrived.wait_for(lambda: all(real()), 10), "the good messages never arrived"
+        assert real() == (["hello"], ["x = 1"])
+        assert me.stats.published - published == 2

@@ -4,19 +4,14 @@ for the in-process detail)."""
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
-import msgspec
 import pytest
-from busproc import Proc, free_port, jline
+from busproc import Proc, free_port, gated_sim, jline
 from triplebus.runtime import BusConfig, Node, NodeConfig
 from triplebus.schemas import ExecuteRequest, ExecuteResult, Header, Status, topics
-
-GATE = Path(__file__).with_name("gate_proc.py")
 
 
 @pytest.fixture
@@ -24,7 +19,7 @@ def server() -> Iterator[tuple[int, Proc]]:
     """A gated sim `g1` in its own process, listening on a free loopback port."""
     port = free_port()
     bus = BusConfig(listen=[f"tcp/127.0.0.1:{port}"], connect=[])
-    proc = Proc([sys.executable, str(GATE), "g1", msgspec.json.encode(bus).decode(), "32"])
+    proc = gated_sim("g1", bus)
     try:
         proc.expect("READY")
         yield port, proc
@@ -35,12 +30,6 @@ def server() -> Iterator[tuple[int, Proc]]:
 def _client(port: int, instance: str) -> Node:
     bus = BusConfig(connect=[f"tcp/127.0.0.1:{port}"])
     return Node(NodeConfig(role="cli", instance=instance, ns="t", bus=bus, heartbeat_s=0))
-
-
-def _open(proc: Proc) -> None:
-    assert proc.popen.stdin is not None
-    proc.popen.stdin.write("open\n")
-    proc.popen.stdin.flush()
 
 
 def test_a_guessed_id_sent_first_does_not_answer_the_victim(server: tuple[int, Proc]) -> None:
@@ -97,7 +86,7 @@ def test_another_senders_request_overtakes_a_backlog(server: tuple[int, Proc]) -
         wait_in_flight(31)
         b.publish(req, ExecuteRequest(header=b.header(), code="b"))
         wait_in_flight(32)
-        _open(proc)
+        proc.send("open")
         order = [jline(proc.expect('"handled"'))["handled"] for _ in range(32)]
     assert order.index("b") <= 2, order  # the running one, at most one of a's, then b
     assert order == ["block", "a0", "b", *backlog[1:]]

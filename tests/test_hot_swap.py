@@ -1,7 +1,9 @@
 """Hot swap of a live solver process's model, and draining one instance for another.
 
 Real processes, real Zenoh on loopback, a real HTTP chat server. Every request must be
-answered exactly once; in-flight requests by the old model, later ones by the new.
+answered exactly once; in-flight requests by the old model, later ones by the new. The chat
+server holds the old model's requests until the test releases them, so "in flight" is a
+state the test controls, not a guess about how fast a process starts.
 """
 
 from __future__ import annotations
@@ -10,23 +12,22 @@ import json
 import subprocess
 import sys
 import threading
-import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 
 import pytest
 from busproc import Proc, free_port
 from chat_server import ChatServer
 from triplebus.runtime import BusConfig, Node, NodeConfig
-from triplebus.schemas import SceneObservation, SolveRequest, SolveResult, topics
+from triplebus.schemas import SceneObservation, SolveRequest, SolveResult, Status, topics
 
 NS = "swap"
 
 
 @pytest.fixture
 def chat() -> Iterator[ChatServer]:
-    server = ChatServer({"old-model": 1.5, "new-model": 0.0})
+    server = ChatServer(held={"old-model"})
     yield server
     server.close()
 
@@ -70,31 +71,53 @@ def _ask(node: Node, n: int) -> SolveResult:
     return rep
 
 
-def _replies_counter(node: Node) -> Counter[str]:
-    """Distinct answers per request id. A reply re-delivered with its own msg_id (a request
-    re-sent after a false death alarm is answered from the reply cache) is the same answer;
-    a second *handling* would carry a new msg_id and be counted."""
-    seen: Counter[str] = Counter()
-    ids: set[str] = set()
-    lock = threading.Lock()
+class _Watch:
+    """Distinct answers per request id, and the latest heartbeat of each solver instance.
 
-    def count(msg: SolveResult) -> None:
-        with lock:
-            if msg.header.msg_id not in ids:
-                ids.add(msg.header.msg_id)
-                seen[msg.header.parent_id] += 1
+    A reply re-delivered with its own msg_id (a request re-sent after a false death alarm is
+    answered from the reply cache) is the same answer; a second *handling* would carry a new
+    msg_id and be counted, and would show in the instance's `handled` count."""
 
-    node.subscribe(topics.rpc_reply_pattern(NS, "solver"), count)
-    return seen
+    def __init__(self, node: Node) -> None:
+        self.replies: Counter[str] = Counter()
+        self.status: dict[str, Status] = {}
+        self._ids: set[str] = set()
+        self.cond = threading.Condition()
+        node.subscribe(topics.rpc_reply_pattern(NS, "solver"), self._reply)
+        node.subscribe(topics.status_pattern(NS, "solver"), self._status)
 
+    def _reply(self, msg: SolveResult) -> None:
+        with self.cond:
+            if msg.header.msg_id not in self._ids:
+                self._ids.add(msg.header.msg_id)
+                self.replies[msg.header.parent_id] += 1
+                self.cond.notify_all()
 
-def _settle(replies: Counter[str], ids: list[str]) -> None:
-    """The counting subscription runs on its own thread: wait (bounded) until it has seen a
-    reply for every id, then a little longer so a duplicate would be counted too."""
-    deadline = time.monotonic() + 10
-    while not all(replies[i] for i in ids) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    time.sleep(0.5)  # a second reply to any request would arrive within this window
+    def _status(self, msg: Status) -> None:
+        with self.cond:
+            self.status[msg.instance] = msg
+            self.cond.notify_all()
+
+    def wait(self, what: str, ok: Callable[[], bool], timeout: float = 30) -> None:
+        with self.cond:
+            assert self.cond.wait_for(ok, timeout), f"{what}; heartbeats: {self.status}"
+
+    def settle(self, ids: list[str], handled: dict[str, int]) -> None:
+        """Wait (bounded) until every id has a reply and each live instance in `handled`
+        says in a heartbeat that it is idle after handling at least that many requests; then
+        check each was handled once. A request handled twice shows in `handled` before its
+        second reply arrives."""
+        self.wait("a request was never answered", lambda: all(self.replies[i] for i in ids))
+
+        def idle() -> bool:
+            return all(
+                (st := self.status.get(inst)) is not None and st.in_flight == 0 and st.handled >= n
+                for inst, n in handled.items()
+            )
+
+        self.wait("an instance never reported itself idle", idle)
+        assert {inst: self.status[inst].handled for inst in handled} == handled
+        assert all(self.replies[i] == 1 for i in ids), self.replies
 
 
 def test_swap_while_requests_are_in_flight(chat: ChatServer) -> None:
@@ -106,7 +129,7 @@ def test_swap_while_requests_are_in_flight(chat: ChatServer) -> None:
         solver = _solver(hub, "solver-a", chat.url, "old-model")
         try:
             assert node.wait_for_peers("solver", 1, 30) == ["solver-a"]
-            replies = _replies_counter(node)
+            watch = _Watch(node)
             with ThreadPoolExecutor(6) as pool:
                 before = [pool.submit(_ask, node, i) for i in range(3)]
                 assert chat.wait_received(3), "the old model never got the first requests"
@@ -117,16 +140,20 @@ def test_swap_while_requests_are_in_flight(chat: ChatServer) -> None:
                     in swap.stdout
                 )
                 after = [pool.submit(_ask, node, 10 + i) for i in range(3)]
-                old = [f.result(60) for f in before]
                 new = [f.result(60) for f in after]
+                # Later requests were answered by the new model while the old one still held
+                # the first three.
+                assert not any(f.done() for f in before)
+                chat.release("old-model")
+                old = [f.result(60) for f in before]
             assert all("answered by old-model" in r.code for r in old)
             assert all("answered by new-model" in r.code for r in new)
             assert {r.model for r in old} == {"openai:old-model"} and {r.model for r in new} == {
                 "openai:new-model"
             }
             ids = [r.header.parent_id for r in old + new]
-            _settle(replies, ids)
-            assert len(set(ids)) == 6 and all(replies[i] == 1 for i in ids), replies
+            assert len(set(ids)) == 6
+            watch.settle(ids, {"solver-a": 6})
         finally:
             solver.stop()
 
@@ -141,23 +168,33 @@ def test_second_instance_with_another_model_then_drain_the_first(chat: ChatServe
         second = None
         try:
             node.wait_for_peers("solver", 1, 30)
-            replies = _replies_counter(node)
+            watch = _Watch(node)
             with ThreadPoolExecutor(4) as pool:
                 in_flight = [pool.submit(_ask, node, i) for i in range(2)]
                 assert chat.wait_received(2)
                 second = _solver(hub, "solver-b", chat.url, "new-model")
                 assert sorted(node.wait_for_peers("solver", 2, 30)) == ["solver-a", "solver-b"]
-                drain = _cli(hub, "drain", "solver", "solver-a")
-                assert drain.returncode == 0, drain.stdout + drain.stderr
-                assert node.peers("solver") == ["solver-b"]
+                drain = pool.submit(_cli, hub, "drain", "solver", "solver-a")
+                # The first instance drains with both requests still held on the old model.
+                watch.wait(
+                    "solver-a never said it was draining two requests",
+                    lambda: (
+                        (st := watch.status.get("solver-a")) is not None
+                        and (st.state, st.in_flight) == ("draining", 2)
+                    ),
+                )
+                chat.release("old-model")
                 old = [f.result(60) for f in in_flight]
+                drained = drain.result(90)
+                assert drained.returncode == 0, drained.stdout + drained.stderr
+                assert "solver/solver-a: drained" in drained.stdout
+                assert node.peers("solver") == ["solver-b"]
             assert all("old-model" in r.code for r in old)  # finished on the drained instance
             assert first.popen.wait(30) == 0  # it left by itself once idle
             later = [_ask(node, 20 + i) for i in range(3)]
             assert all("new-model" in r.code for r in later)
             ids = [r.header.parent_id for r in old + later]
-            _settle(replies, ids)
-            assert all(replies[i] == 1 for i in ids), replies
+            watch.settle(ids, {"solver-b": 3})
         finally:
             first.stop()
             if second is not None:

@@ -95,9 +95,12 @@ def test_instruction_succeeds_and_learned_api_is_reused(pipeline: tuple[Deployme
 
 
 class _Scripted(BaseHTTPRequestHandler):
-    """A chat server whose solver answers wrong first and right after feedback."""
+    """A chat server whose solver answers wrong first and right after feedback. Model "held"
+    gets no answer until `release` is set (the fixture sets it at teardown): a request held
+    in flight for as long as the test needs, not for a guessed number of seconds."""
 
     calls: ClassVar[list[str]] = []
+    release: ClassVar[threading.Event] = threading.Event()
 
     def log_message(self, *args: Any) -> None:
         pass
@@ -106,8 +109,8 @@ class _Scripted(BaseHTTPRequestHandler):
         body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
         prompt = "\n".join(m["content"] for m in body["messages"])
         _Scripted.calls.append(prompt)
-        delay = float(body["model"].split("-")[-1]) if body["model"].startswith("slow-") else 0.0
-        time.sleep(delay)
+        if body["model"] == "held":
+            _Scripted.release.wait(300)
         fixed = "unknown object" in prompt  # the sim's error text came back as feedback
         code = "pri.gripper_ctrl('close')" if fixed else "pri.grab('purple_block')"
         out = json.dumps(
@@ -136,11 +139,13 @@ class _Scripted(BaseHTTPRequestHandler):
 @pytest.fixture
 def scripted_model() -> Iterator[str]:
     _Scripted.calls = []
+    _Scripted.release = threading.Event()
     httpd = ThreadingHTTPServer(("127.0.0.1", 0), _Scripted)
     httpd.daemon_threads = True
     t = threading.Thread(target=httpd.serve_forever, daemon=True)
     t.start()
     yield f"http://127.0.0.1:{httpd.server_address[1]}/v1"
+    _Scripted.release.set()
     httpd.shutdown()
     httpd.server_close()
     t.join(5)
@@ -173,15 +178,15 @@ def test_broken_code_is_fixed_through_feedback(tmp_path: Path, scripted_model: s
 
 
 def test_solver_killed_mid_episode_is_replaced(tmp_path: Path, scripted_model: str) -> None:
-    slow = [
+    held = [
         "model.backend=openai",
-        "model.model=slow-30",
+        "model.model=held",  # its request stays in flight until the solver is killed
         f"model.base_url={scripted_model}",
         "model.retries=0",
-        "model.timeout_s=60",
+        "model.timeout_s=300",
     ]
     procs = [ProcSpec(role=r) for r in ROLES if r != "solver"]
-    procs.append(ProcSpec(role="solver", set=slow))
+    procs.append(ProcSpec(role="solver", set=held))
     dep = _deploy(tmp_path, "kill", {"supervisor": ["learn=false"]}, procs)
     with dep.controller() as node:
         dep.start()
@@ -195,7 +200,7 @@ def test_solver_killed_mid_episode_is_replaced(tmp_path: Path, scripted_model: s
             deadline = time.monotonic() + 60
             while not _Scripted.calls and time.monotonic() < deadline:
                 time.sleep(0.05)
-            assert _Scripted.calls, "the slow solver never received the request"
+            assert _Scripted.calls, "the held solver never received the request"
             # A second solver (rules backend) joins; then the busy one dies with SIGKILL.
             spare = Deployment(
                 DeploymentConfig(

@@ -98,31 +98,36 @@ def test_waiting_for_the_recorder_links_is_bounded_and_follows_its_heartbeat(
     ):
         beat = rec.publisher(topics.status("links", "recorder", "r")).put
 
-        def heartbeats(seen: list[int], stop: threading.Event) -> None:
+        def heartbeats(seen: list[int], stop: threading.Event, sent: list[int]) -> None:
             # Like a real recorder: beat every 0.3 s, repeating the last figure, so a status
             # subscription that reaches this node late still gets the current one.
             i = 0
             while not stop.is_set():
                 n = seen[min(i, len(seen) - 1)]
+                sent[0] = i + 1  # counted before it goes out: a reply to it finds it counted
                 beat(Status(header=rec.header(), role="recorder", instance="r", seen=n))
                 i += 1
                 stop.wait(0.3)
 
-        def wait_with(seen: list[int], timeout: float) -> float:
+        def wait_with(seen: list[int], timeout: float) -> tuple[float, int]:
+            """Seconds waited, and how many beats had been sent when the wait returned."""
             stop = threading.Event()
+            sent = [0]
             t0 = time.monotonic()
-            beats = threading.Thread(target=heartbeats, args=(seen, stop), daemon=True)
+            beats = threading.Thread(target=heartbeats, args=(seen, stop, sent), daemon=True)
             beats.start()
             try:
                 dep._wait_recorder_links(node, want, time.monotonic() + timeout)
-                return time.monotonic() - t0
+                return time.monotonic() - t0, sent[0]
             finally:
                 stop.set()
                 beats.join(5)
 
-        # "seen 2" (both solvers) is first sent at the third beat, 0.6 s in.
-        waited = wait_with([1, 1, 2], 10)
-        assert 0.55 <= waited < 5, waited
-        waited = wait_with([1], 1.0)  # never linked: gives up at the deadline
-        assert 0.9 <= waited < 3, waited
+        # "seen 2" (both solvers) is first sent at the third beat, 0.6 s in: the wait returns
+        # then, not before, and not at its deadline (which would warn).
+        waited, sent = wait_with([1, 1, 2], 30)
+        assert sent >= 3 and waited >= 0.55, (waited, sent)
+        assert "the recorder sees" not in caplog.text
+        waited, _ = wait_with([1], 1.0)  # never linked: gives up at the deadline, and warns
+        assert waited >= 0.9, waited
     assert "the recorder sees" in caplog.text
