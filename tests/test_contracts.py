@@ -2,11 +2,18 @@
 distribution's private modules, and every package's public surface as it says it is."""
 
 from __future__ import annotations
+import __future__
 
 import ast
+import importlib
+import importlib.metadata
 import inspect
+import sys
 import tomllib
+import types
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -15,8 +22,8 @@ def test_every_api_the_sim_implements_has_exactly_one_entry_in_the_table() -> No
     """The robot API is written down once (`triplebus.policy.api`): the sim implements exactly
     its entries, with the parameters the prompts show, and the prompts and the library list
     those very entries."""
-    from triplebus.policy.api import API_PARAMS, API_TABLE, builtin_api_defs
-    from triplebus.runtime.llm import BUILTIN_APIS, ENCAPSULATED_APIS
+    from triplebus.llm.prompting import render_apis
+    from triplebus.policy.api import API_PARAMS, API_TABLE, ENCAPSULATED_API_NAMES, builtin_api_defs
     from triplebus.services.library import load_seed
     from triplebus.services.sim import RobotAPI
 
@@ -27,7 +34,10 @@ def test_every_api_the_sim_implements_has_exactly_one_entry_in_the_table() -> No
         params = tuple(inspect.signature(getattr(RobotAPI, name)).parameters)[1:]
         assert params == API_PARAMS[name], name
     table = {a.name: a for a in builtin_api_defs()}
-    assert {a.name: a for a in (*BUILTIN_APIS, *ENCAPSULATED_APIS)} == table
+    listed = render_apis([])
+    for a in table.values():
+        entry = f"- pri.{a.signature}\n  {a.doc}"
+        assert (entry in listed) == (a.name not in ENCAPSULATED_API_NAMES), a.name
     assert all(table[a.name] == a for a in load_seed().apis)
 
 
@@ -83,4 +93,63 @@ def test_no_distribution_imports_another_ones_private_modules_or_an_undeclared_o
                         problems.append(f"{where}, private to {owner}")
                     if owner not in deps:
                         problems.append(f"{where}, but {dist} does not declare {owner}")
-    assert sorted(set(problems)) == []
+    assert not problems, "\n".join(sorted(set(problems)))
+
+
+def _top_packages() -> list[str]:
+    """The import package of every distribution (`triplebus.llm`, `triplebus.agents.solver`)."""
+    out = []
+    for src, _ in _distributions().values():
+        inits = sorted(src.rglob("__init__.py"), key=lambda p: len(p.parts))
+        out.append(".".join(inits[0].parent.relative_to(src).parts))
+    return sorted(out)
+
+
+def test_the_packages_are_the_ones_expected() -> None:
+    assert len(_top_packages()) == 16  # a new package must be added to the checks below too
+
+
+@pytest.mark.parametrize("package", _top_packages())
+def test_every_public_name_of_a_package_is_exported_and_every_export_exists(package: str) -> None:
+    """What a package's `__init__` holds is what its `__all__` says: no implementation details
+    or helper imports leak out as public names, and nothing listed is missing."""
+    module = importlib.import_module(package)
+    exported = list(getattr(module, "__all__", []))
+    public = {
+        name
+        for name, value in vars(module).items()
+        if not name.startswith("_")
+        and not isinstance(value, __future__._Feature)
+        and (not isinstance(value, types.ModuleType) or name in exported)
+    }
+    assert len(exported) == len(set(exported)), "an export is listed twice"
+    assert public - set(exported) == set(), "public but not exported"
+    # what is listed resolves, including the names a package loads on first access
+    assert [name for name in exported if not hasattr(module, name)] == []
+
+
+def test_every_third_party_import_is_declared_by_its_distribution() -> None:
+    """A package installed on its own must find what it imports: `mcap` for the replay
+    backend, `openai` for the openai one, and so on."""
+    owners = importlib.metadata.packages_distributions()
+    problems = []
+    for dist, (src, deps) in _distributions().items():
+        declared = {d.lower().replace("_", "-") for d in deps}
+        for file in src.rglob("*.py"):
+            for node in ast.walk(ast.parse(file.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                    tops = [node.module.split(".")[0]]
+                elif isinstance(node, ast.Import):
+                    tops = [a.name.split(".")[0] for a in node.names]
+                else:
+                    continue
+                for top in tops:
+                    if top in sys.stdlib_module_names or top in ("triplebus", "__future__"):
+                        continue
+                    candidates = {d.lower().replace("_", "-") for d in owners.get(top, [top])}
+                    if not candidates & declared:
+                        problems.append(
+                            f"{file.relative_to(ROOT)}:{node.lineno} imports {top} "
+                            f"({'/'.join(sorted(candidates))}), undeclared by {dist}"
+                        )
+    assert not problems, "\n".join(sorted(set(problems)))

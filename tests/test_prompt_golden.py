@@ -15,11 +15,16 @@ from typing import Any
 
 import msgspec
 import pytest
-from triplebus.runtime.llm import prompt_version, render_prompt, response_schema
+from triplebus.agents.simplifier.prompt import PROMPT as SIMPLIFIER
+from triplebus.agents.solver.prompt import PROMPT as SOLVER
+from triplebus.agents.summarizer.prompt import CRITIC_PROMPT as CRITIC
+from triplebus.agents.summarizer.prompt import PROMPT as SUMMARIZER
+from triplebus.llm.prompting import RolePrompt
 from triplebus.schemas import CritiqueRequest, SimplifyRequest, SolveRequest, SummarizeRequest
 
 _GOLDEN = json.loads((Path(__file__).parent / "data" / "prompt_golden.json").read_text("utf-8"))
 _REQUEST = SimplifyRequest | SolveRequest | SummarizeRequest | CritiqueRequest
+_PROMPTS: dict[str, RolePrompt[Any]] = {p.role: p for p in (SIMPLIFIER, SOLVER, SUMMARIZER, CRITIC)}
 
 
 @pytest.mark.parametrize(
@@ -29,11 +34,11 @@ _REQUEST = SimplifyRequest | SolveRequest | SummarizeRequest | CritiqueRequest
 )
 def test_rendered_prompt_is_byte_identical(case: dict[str, Any]) -> None:
     request = msgspec.convert(case["request"], _REQUEST)
-    role, version = case["role"], case["version"]
-    messages = render_prompt(role, request, version=version)
+    prompt, version = _PROMPTS[case["role"]], case["version"]
+    messages = prompt.render(request, version=version)
     assert [{"role": m.role, "content": m.content} for m in messages] == case["messages"]
-    assert prompt_version(role, version) == case["prompt_version"]
-    assert response_schema(role) == case["response_schema"]
+    assert prompt.version_label(version) == case["prompt_version"]
+    assert prompt.response_schema() == case["response_schema"]
 
 
 def test_the_golden_file_covers_every_role_and_solver_version() -> None:

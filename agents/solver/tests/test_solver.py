@@ -1,8 +1,8 @@
 from __future__ import annotations
 
 from triplebus.agents.solver import Solver
+from triplebus.llm import LLMCall, LLMClient, LLMReply
 from triplebus.runtime import FakeBus
-from triplebus.runtime.llm import LLMCall, LLMClient, LLMReply
 from triplebus.schemas import ModelConfig, SceneObservation, SolveRequest, SolveResult
 
 

@@ -10,8 +10,8 @@ from triplebus.agents.simplifier import Simplifier
 from triplebus.agents.solver import Solver
 from triplebus.agents.summarizer import Summarizer
 from triplebus.agents.supervisor import Supervisor, SupervisorConfig
+from triplebus.llm import LLMCall, LLMClient, LLMReply
 from triplebus.runtime import FakeNetwork, NodeConfig
-from triplebus.runtime.llm import LLMCall, LLMClient, LLMReply
 from triplebus.schemas import (
     EpisodeResult,
     ExecuteRequest,

@@ -20,8 +20,9 @@ import jsonschema
 import pytest
 from busproc import free_port
 from llm_engine import MODEL_NAME, engine
+from triplebus.agents.summarizer.prompt import CRITIC_PROMPT
+from triplebus.llm import LLMCall, OpenAIBackend
 from triplebus.runtime import BusConfig, Node, NodeConfig
-from triplebus.runtime.llm import LLMCall, OpenAIBackend, response_schema
 from triplebus.schemas import ChatMessage, ModelConfig, ModelInfo, ModelInfoRequest
 from triplebus.services.llm import LLMServiceConfig, ModelFileInvalid, read_gguf, serve_model
 
@@ -98,7 +99,7 @@ def test_constrained_json_chat_completion(smollm2: tuple[str, str]) -> None:
     served = serve_model(cfg)
     try:
         print(f"engine ready in {served.start_s:.1f} s")
-        schema = response_schema("critic")
+        schema = CRITIC_PROMPT.response_schema()
         assert schema is not None
         backend = OpenAIBackend(
             ModelConfig(

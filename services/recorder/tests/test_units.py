@@ -11,8 +11,8 @@ import msgspec
 import pytest
 from mcap.reader import make_reader
 from recorder_testkit import NS, episode_messages, wait_until, write_episode_log
+from triplebus.llm import ReplayBackend, read_exchanges
 from triplebus.runtime import ConfigError, NodeConfig
-from triplebus.runtime.llm._replay import ReplayBackend, read_exchanges
 from triplebus.schemas import (
     Event,
     Header,

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from triplebus.policy.scoring import state_error
 from triplebus.services.sim import SandboxPool, cli
-from triplebus.services.sim._bench import golden_digests
+from triplebus.services.sim.golden import golden_digests
 from triplebus.services.sim.reground import reground
 
 

@@ -61,8 +61,8 @@ def calibrate(path: str | Path, *, workers: int = 2) -> dict[str, Any]:
         ``file``, ``kind`` (``LDIP1_v1``, ``generated`` or ``other``), ``tasks``, ``ok``,
         ``checks`` (name, ok, detail), ``fidelity`` and ``families`` (classifier counts).
     """
-    from triplebus.services.sim._bench import golden_digests, state_digest
     from triplebus.services.sim.families import classify_family
+    from triplebus.services.sim.golden import golden_digests, state_digest
     from triplebus.services.sim.reground import LDIP1_ARM_DEPENDENT, reground
 
     path = Path(path)

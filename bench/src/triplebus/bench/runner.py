@@ -273,9 +273,9 @@ def _library_version(node: Any) -> dict[str, Any]:
         return {"error": str(exc)}
     if not isinstance(rep, LibraryVersion):
         return {"error": f"library answered {type(rep).__name__}"}
-    from triplebus.runtime.llm import BUILTIN_APIS
+    from triplebus.policy.api import BUILTIN_API_NAMES
 
-    builtin = {a.name for a in BUILTIN_APIS}
+    builtin = BUILTIN_API_NAMES
     return {
         "version": rep.version,
         "n_demos": rep.n_demos,

@@ -1,6 +1,9 @@
 """triplebus runtime: the node loop on Zenoh, typed pub/sub and request/reply, discovery,
-config loading, errors, and a `FakeBus` for unit tests. LLM backends live in
-`triplebus.runtime.llm`. The policy contract (API table, static code check) is `triplebus.policy`.
+config loading, errors, the service shell (`triplebus.runtime.service`), the process
+orchestrator (`triplebus.runtime.deployment`) and a `FakeBus` for unit tests.
+
+It knows no LLM: the client and backends are `triplebus.llm`, the policy contract (API table,
+static code check) is `triplebus.policy`.
 """
 
 from triplebus.runtime._bus import Bus, Handler, PeerCallback, Subscription

@@ -382,6 +382,10 @@ class Node:
         """Ask `run_forever()` to return (from any thread; signals are handled there)."""
         self._stop.set()
 
+    def wait_stopped(self, timeout: float | None = None) -> bool:
+        """Wait up to `timeout` s for `stop()`; True once it has been asked."""
+        return self._stop.wait(timeout)
+
     def run_forever(self, poll: float = 0.5, exit_grace: float | None = 15.0) -> None:
         """Block until SIGINT/SIGTERM or `stop()`, then close.
 
@@ -554,16 +558,17 @@ class Node:
     def _callback_failed(self, key: str, exc: Exception) -> None:
         self.stats.callback_errors += 1
         log.error("callback for %s failed", key, exc_info=exc)
-        self._report("callback_error", f"callback for {key} raised {exc!r}", key=key)
+        self.report("callback_error", f"callback for {key} raised {exc!r}", key=key)
 
     def _malformed(self, err: DecodeError) -> None:
         self.stats.dropped_malformed += 1
         log.warning("%s", err)
-        self._report(
+        self.report(
             "malformed_payload", str(err), key=err.key, expected=err.expected, size=err.size
         )
 
-    def _report(self, kind: str, message: str, level: str = "warning", **detail: Any) -> None:
+    def report(self, kind: str, message: str, level: str = "warning", **detail: Any) -> None:
+        """Publish a typed `Event` on this node's event topic (nothing once it is closed)."""
         if self._closed:
             return
         import zenoh
@@ -737,7 +742,7 @@ class Node:
                 send=send,
                 pending=self._pending,
                 peers=self._peers,
-                on_failover=lambda inst, why: self._report(
+                on_failover=lambda inst, why: self.report(
                     "failover", f"{role}/{inst} {why} on {rid}; trying another", "info"
                 ),
             )
@@ -745,7 +750,7 @@ class Node:
             if not sent:
                 # Its header's seq was used but nothing went out: say so, or the recorder
                 # would count the number as a lost message.
-                self._report(
+                self.report(
                     "unsent",
                     f"{type(msg).__name__} {rid} was not sent: no live {role}",
                     seq=msg.header.seq,

@@ -2,8 +2,7 @@
 
 A role or service module provides a config Struct (with a `node: NodeConfig` field) and a
 function that builds its request handler from the config and the node; `run_service` does
-the rest. LLM roles add `LLMRole`, which owns the hot-swappable `LLMClient`, publishes every
-call as an `LLMExchange`, and answers `RoleConfig` / `Drain` control messages.
+the rest. LLM roles build on it with `triplebus.llm.LLMRole`.
 """
 
 from __future__ import annotations
@@ -11,29 +10,17 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Protocol, TypeVar
+from typing import Protocol, TypeVar
 
-import msgspec
 from triplebus.runtime._bus import Handler
 from triplebus.runtime._config import NodeConfig, load_config
 from triplebus.runtime._node import Node
 from triplebus.runtime.errors import TriplebusError
-from triplebus.schemas import (
-    Drain,
-    Message,
-    ModelConfig,
-    RoleConfig,
-    RoleConfigAck,
-    topics,
-)
 
 __all__ = [
     "HasNode",
-    "LLMRole",
-    "LLMRoleConfig",
     "parse_service_args",
     "run_service",
 ]
@@ -46,24 +33,6 @@ C = TypeVar("C", bound="HasNode")
 class HasNode(Protocol):
     @property
     def node(self) -> NodeConfig: ...
-
-
-def _default_secrets() -> Any:
-    from triplebus.runtime.llm import LLMSecrets
-
-    return LLMSecrets()
-
-
-class LLMRoleConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Config of a role that calls an LLM (simplifier, solver, summarizer)."""
-
-    node: NodeConfig
-    model: ModelConfig = msgspec.field(default_factory=ModelConfig)
-    api_key: str = ""
-    env_file: str = ""
-    api_key_var: str = "OPENAI_API_KEY"
-    concurrency: int = 2
-    prompt_version: str = "v1"
 
 
 def parse_service_args(prog: str, argv: Sequence[str] | None) -> argparse.Namespace:
@@ -121,131 +90,3 @@ def run_service(
     finally:
         node.close()
     return 0
-
-
-class LLMRole:
-    """An LLM role's client and control plane.
-
-    `RoleConfig` on `control/<role>` (for every instance, or this one) swaps the model: calls
-    in flight finish on the old backend, later ones use the new one, and a `RoleConfigAck`
-    says how many were still running on the old one. `Drain` withdraws the instance.
-    """
-
-    def __init__(self, node: Node, cfg: LLMRoleConfig, role: str) -> None:
-        from triplebus.runtime.llm import LLMClient, LLMSecrets
-
-        self.node = node
-        self.role = role
-        self._ack_topic = topics.control_ack(node.ns, role, node.instance)
-        self._llm_topic = topics.llm(node.ns, role, node.instance)
-        self._swap_lock = threading.Lock()
-        self.client = LLMClient(
-            self.resolve(cfg.model),
-            role=role,
-            on_exchange=self._publish_exchange,
-            secrets=LLMSecrets(
-                api_key=cfg.api_key, env_file=cfg.env_file, api_key_var=cfg.api_key_var
-            ),
-            prompt_version=cfg.prompt_version,
-        )
-        self.prompt_version = cfg.prompt_version
-        node.subscribe(topics.control(node.ns, role), self._on_control)
-
-    def resolve(self, model: ModelConfig) -> ModelConfig:
-        """A config that names a model service (`service = "<instance>"`) with that service's
-        endpoint and model name, asked over the bus; any other config as it is.
-
-        Waits (bounded by the config's `timeout_s`) for the service to appear: a deployment
-        starts the roles and the service together, and the service announces itself only
-        once its engine answers.
-
-        Raises:
-            LLMConfigError: the service did not appear or answer within `timeout_s`.
-        """
-        if not model.service:
-            return model
-        from triplebus.runtime.llm import LLMConfigError
-        from triplebus.schemas import ModelInfo, ModelInfoRequest
-
-        seen = threading.Event()
-        self.node.on_peer(
-            lambda role, inst, alive: (
-                seen.set() if alive and (role, inst) == ("llm", model.service) else None
-            )
-        )
-        try:
-            if not seen.wait(model.timeout_s):
-                raise TimeoutError(f"no live llm/{model.service} within {model.timeout_s:g} s")
-            info = self.node.request(
-                "llm",
-                ModelInfoRequest(header=self.node.header()),
-                timeout=model.timeout_s,
-                instance=model.service,
-            )
-            if not isinstance(info, ModelInfo):
-                raise TypeError(f"expected a ModelInfo, got {type(info).__name__}")
-        except (TriplebusError, TimeoutError, TypeError) as exc:
-            raise LLMConfigError(
-                f"model service {model.service!r} of role {self.role}",
-                expected=f"a live `triplebus-llm` instance {model.service!r} on ns {self.node.ns}",
-                got=str(exc),
-                hint="Start it (`triplebus-llm --config deploy/configs/llm-smollm2.toml`), check "
-                "`triplebus peers`, or set `base_url` and `model` instead of `service`.",
-            ) from exc
-        log.info("model service %s: %s at %s", model.service, info.model, info.base_url)
-        return msgspec.structs.replace(
-            model, backend="openai", model=info.model, base_url=info.base_url
-        )
-
-    @property
-    def model_label(self) -> str:
-        cfg = self.client.config
-        return f"{cfg.backend}:{cfg.model}"
-
-    def _publish_exchange(self, rec: Any) -> None:
-        parent = rec.request
-        header = (
-            self.node.header(parent=parent) if isinstance(parent, Message) else self.node.header()
-        )
-        self.node.publish(self._llm_topic, rec.to_message(header))
-
-    def _leave_when_idle(self) -> None:
-        # Poll, bounded by the node's own stop: in-flight calls may take as long as the LLM.
-        while self.node.in_flight() > 0 and not self.node._stop.wait(0.05):
-            pass
-        self.node.stop()
-
-    def _on_control(self, msg: Message) -> None:
-        match msg:
-            case RoleConfig(role=r, instance=inst, model=model) if r == self.role and inst in (
-                "",
-                self.node.instance,
-            ):
-                with self._swap_lock:
-                    try:
-                        result = self.client.swap_detailed(self.resolve(model))
-                    except TriplebusError as exc:
-                        self.node._report(
-                            "swap_failed",
-                            f"swap to {model.backend}:{model.model} failed: {exc}",
-                            "error",
-                        )
-                        return
-                self.node.publish(
-                    self._ack_topic,
-                    RoleConfigAck(
-                        header=self.node.header(parent=msg),
-                        role=self.role,
-                        instance=self.node.instance,
-                        previous=result.previous,
-                        current=result.current,
-                        in_flight_on_previous=result.in_flight_on_previous,
-                    ),
-                )
-                log.info("swapped model %s -> %s", result.previous.model, result.current.model)
-            case Drain(role=r, instance=inst) if r == self.role and inst == self.node.instance:
-                log.info("draining: no new requests; in flight: %d", self.node.in_flight())
-                self.node.drain()
-                threading.Thread(target=self._leave_when_idle, name="drain", daemon=True).start()
-            case _:
-                pass

@@ -2,10 +2,6 @@
 success when a goal is known, and gates library updates behind skill verification.
 """
 
-from __future__ import annotations
-
-from collections.abc import Sequence
-
 from triplebus.agents.supervisor._episode import (
     METHODS,
     Method,
@@ -13,16 +9,6 @@ from triplebus.agents.supervisor._episode import (
     Supervisor,
     SupervisorConfig,
 )
-from triplebus.runtime import Handler, Node
-from triplebus.runtime.service import run_service
+from triplebus.agents.supervisor._service import main
 
 __all__ = ["METHODS", "Method", "StageTimeouts", "Supervisor", "SupervisorConfig", "main"]
-
-
-def _build(cfg: SupervisorConfig, node: Node) -> Handler:
-    return Supervisor(node, cfg).handle
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """`triplebus-supervisor --config FILE.toml [--set path=value ...]`."""
-    return run_service("triplebus-supervisor", "supervisor", SupervisorConfig, _build, argv)

@@ -13,10 +13,10 @@ from collections import defaultdict
 from typing import Any, Literal, TypeVar
 
 import msgspec
+from triplebus.policy.api import builtin_api_defs
 from triplebus.policy.learned import check_learned_api, check_learned_demo
 from triplebus.policy.scoring import goal_from_state, state_error
 from triplebus.runtime import Bus, NodeConfig, RequestError, RequestTimeout, TriplebusError
-from triplebus.runtime.llm import BUILTIN_APIS
 from triplebus.schemas import (
     ApiDef,
     CameraFrame,
@@ -186,7 +186,7 @@ class Supervisor:
         self.bus, self.cfg = bus, cfg
         self._llm_lock = threading.Lock()
         self._llm_latency: dict[str, float] = defaultdict(float)
-        self._builtin = [a.name for a in BUILTIN_APIS]
+        self._builtin = [a.name for a in builtin_api_defs(include_encapsulated=False)]
         bus.subscribe(topics.Topic(f"triplebus/{bus.ns}/llm/**", LLMExchange), self._on_llm)
 
     # --- bookkeeping ---------------------------------------------------------------------

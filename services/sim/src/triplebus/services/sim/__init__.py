@@ -17,7 +17,7 @@ executor's parent side or the CLI does not load pybullet):
 from __future__ import annotations
 
 import importlib
-from typing import Any
+import typing
 
 from triplebus.policy.api import API_DOCS, BUILTIN_API_NAMES, builtin_api_defs
 from triplebus.services.sim._errors import (
@@ -71,7 +71,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> typing.Any:
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -7,24 +7,17 @@
   none, per call; beside it the same call made directly on a `RobotAPI` in this process, so
   the difference is what the pipe costs;
 - golden states: the final state of every LDIP1_v1 reference program against the digests
-  recorded before the policy process existed (`golden/ldip1_v1_final_states.json`).
+  of `triplebus.services.sim.golden`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import statistics
 import time
 from collections.abc import Sequence
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
-import msgspec
-from triplebus.schemas import WorldState
-
-__all__ = ["bench_isolation", "golden_digests", "state_digest"]
+__all__ = ["bench_isolation"]
 
 _CALLS = 2000
 
@@ -32,26 +25,6 @@ _CALLS = 2000
 def _percentile(values: Sequence[float], q: float) -> float:
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, int(q * (len(ordered) - 1) + 0.5))]
-
-
-def state_digest(state: WorldState | None) -> str:
-    """First 12 hex digits of the sha256 of a state's msgspec JSON (exact floats)."""
-    if state is None:
-        return ""
-    return hashlib.sha256(msgspec.json.encode(state)).hexdigest()[:12]
-
-
-def golden_digests(task_file: Path) -> dict[int, str] | None:
-    """The recorded final-state digests for this task file, or None if none were recorded."""
-    text = (
-        resources.files("triplebus.services.sim")
-        .joinpath("golden/ldip1_v1_final_states.json")
-        .read_text(encoding="utf-8")
-    )
-    golden = json.loads(text)
-    if hashlib.sha256(task_file.read_bytes()).hexdigest() != golden["task_file_sha256"]:
-        return None
-    return {int(k): v for k, v in golden["digests"].items()}
 
 
 def bench_isolation(runs: int = 40) -> dict[str, Any]:

@@ -196,7 +196,7 @@ def _program_report(
     path: Path, out: Outcome, wall_s: float, pid: int | None, render: Path | None
 ) -> dict[str, Any]:
     import msgspec
-    from triplebus.services.sim._bench import state_digest
+    from triplebus.services.sim.golden import state_digest
 
     state = out.final_state
     return {
@@ -376,8 +376,9 @@ def _print_reground(f: dict[str, Any]) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from triplebus.services.sim._bench import bench_isolation, golden_digests, state_digest
+    from triplebus.services.sim._bench import bench_isolation
     from triplebus.services.sim._executor import SandboxPool
+    from triplebus.services.sim.golden import golden_digests, state_digest
     from triplebus.services.sim.reground import load_ldip, reground
 
     if not args.file.is_file():

@@ -1,0 +1,71 @@
+"""The solver process: its config, its request handler and its entry point."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import msgspec
+from triplebus.agents.solver.prompt import PROMPT, parse_answer
+from triplebus.llm import LLMClient, LLMRole, LLMRoleConfig
+from triplebus.policy.api import BUILTIN_API_NAMES, ENCAPSULATED_API_NAMES
+from triplebus.policy.check import check_code
+from triplebus.runtime import Bus, Handler, Node
+from triplebus.runtime.service import run_service
+from triplebus.schemas import SolveRequest, SolveResult
+
+__all__ = ["Solver", "SolverConfig", "main"]
+
+
+class SolverConfig(LLMRoleConfig, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Config of a solver process.
+
+    Attributes:
+        check_attempts: generations allowed per request while the static check refuses code.
+    """
+
+    check_attempts: int = 2
+
+
+class Solver:
+    """Pure handler: `SolveRequest` in, `SolveResult` out (code already statically checked)."""
+
+    def __init__(
+        self, bus: Bus, client: LLMClient, prompt_version: str = "v1", check_attempts: int = 2
+    ) -> None:
+        self.bus, self.client = bus, client
+        self.prompt_version, self.check_attempts = prompt_version, max(1, check_attempts)
+
+    def handle(self, req: SolveRequest) -> SolveResult:
+        api_names = (BUILTIN_API_NAMES - ENCAPSULATED_API_NAMES) | {a.name for a in req.apis}
+        current = req
+        version = req.prompt_version or self.prompt_version  # a method may pick its prompt
+        for attempt in range(self.check_attempts):
+            reply = self.client.ask(PROMPT, current, version=version)
+            answer = parse_answer(reply.text)
+            violations = check_code(answer.code, api_names=api_names)
+            if not violations or attempt == self.check_attempts - 1:
+                break
+            # Feed the refusal back like an execution error, keeping the original request.
+            current = msgspec.structs.replace(
+                req,
+                previous_code=answer.code,
+                feedback="The static check refused the code: "
+                + "; ".join(str(v) for v in violations),
+                attempt=req.attempt,
+            )
+        return SolveResult(
+            header=self.bus.header(parent=req),
+            code=answer.code,
+            thought=answer.thought,
+            model=f"{reply.backend}:{reply.model}",
+        )
+
+
+def _build(cfg: SolverConfig, node: Node) -> Handler:
+    role = LLMRole(node, cfg, "solver")
+    return Solver(node, role.client, cfg.prompt_version, cfg.check_attempts).handle
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`triplebus-solver --config FILE.toml [--set path=value ...]`."""
+    return run_service("triplebus-solver", "solver", SolverConfig, _build, argv)

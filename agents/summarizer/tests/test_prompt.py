@@ -1,0 +1,90 @@
+"""The summarizer's and the critic's prompts, schemas and parsers."""
+
+from __future__ import annotations
+
+import json
+
+import jsonschema
+import pytest
+from role_requests import requests
+from triplebus.agents.summarizer.prompt import (
+    CRITIC_PROMPT,
+    PROMPT,
+    parse_answer,
+    parse_critic_answer,
+)
+from triplebus.llm import LLMMalformedResponse
+
+GOOD = {
+    "summarizer": {
+        "api": {"name": "f", "signature": "f() -> None", "doc": "d", "source": "def f():\n  pass"},
+        "demo": {"task": "t", "thought": "", "code": "pri.f()"},
+        "reason": "",
+    },
+    "critic": {"accept": True, "reason": "fine"},
+}
+
+
+def test_summarizer_and_critic_prompts() -> None:
+    s = "\n".join(m.content for m in PROMPT.render(requests()["summarizer"]))  # type: ignore[arg-type]
+    assert "pri.grab('block1')" in s and "Put block1 into black_mug." in s
+    assert "def put_into_mug" in s and '"api"' in s and '"demo"' in s
+    c = "\n".join(m.content for m in CRITIC_PROMPT.render(requests()["critic"]))  # type: ignore[arg-type]
+    assert "API name: put_into_mug" in c and "def put_into_mug(obj, mug):" in c
+    assert "Demonstration task: Put block1 into black_mug." in c
+    assert "Original code:" in c and '"accept"' in c
+    assert CRITIC_PROMPT.call(requests()["critic"]).role == "critic"  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(("name", "prompt"), [("summarizer", PROMPT), ("critic", CRITIC_PROMPT)])
+def test_schemas_are_valid_strict_and_independent_copies(name: str, prompt: object) -> None:
+    schema = prompt.response_schema()  # type: ignore[attr-defined]
+    assert schema is not None
+    jsonschema.Draft202012Validator.check_schema(schema)
+    jsonschema.validate(GOOD[name], schema)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**GOOD[name], "extra": 1}, schema)
+    schema["properties"] = {}
+    assert prompt.response_schema() != schema  # type: ignore[attr-defined]
+
+
+def test_summarizer_schema_allows_nulls() -> None:
+    schema = PROMPT.response_schema()
+    assert schema is not None
+    jsonschema.validate({"api": None, "demo": None, "reason": "too specific"}, schema)
+
+
+def test_parse_builds_wire_types() -> None:
+    a = parse_answer(json.dumps(GOOD["summarizer"]))
+    assert a.api is not None and a.demo is not None
+    assert a.api.name == "f" and a.api.builtin is False and a.api.source.startswith("def f():")
+    assert a.demo.apis == ["f"] and a.demo.source == "summarizer"
+    assert a.demo.id.startswith("demo-") and a.demo.code == "pri.f()\n"
+    assert parse_answer(json.dumps(GOOD["summarizer"])).demo == a.demo  # stable id
+    n = parse_answer('{"api": null, "demo": null, "reason": "too specific"}')
+    assert n.api is None and n.demo is None and n.reason == "too specific"
+
+
+@pytest.mark.parametrize(
+    ("api", "match"),
+    [
+        (
+            {"name": "put in mug", "signature": "s", "doc": "d", "source": "def x(): pass"},
+            "identifier",
+        ),
+        ({"name": "f", "signature": "s", "doc": "d", "source": "def g(): pass"}, "def f"),
+        ({"name": "f", "doc": "d", "source": "def f(): pass"}, "wrong shape"),
+    ],
+)
+def test_parse_errors(api: dict[str, str], match: str) -> None:
+    with pytest.raises(LLMMalformedResponse, match=match):
+        parse_answer(json.dumps({"api": api, "demo": None, "reason": ""}))
+
+
+def test_parse_critic() -> None:
+    assert parse_critic_answer('{"accept": true, "reason": " ok "}').reason == "ok"
+    assert parse_critic_answer('```json\n{"accept": false}\n```').accept is False
+    with pytest.raises(LLMMalformedResponse, match="wrong shape"):
+        parse_critic_answer('{"accept": "yes", "reason": ""}')
+    with pytest.raises(LLMMalformedResponse):
+        parse_critic_answer("looks good to me")
