@@ -1,4 +1,4 @@
-"""The tree stays lint-clean and mypy-strict clean (STYLE: typed package code)."""
+"""The tree stays lint-clean and mypy-strict clean (typed package code, docs/ARCHITECTURE.md)."""
 
 from __future__ import annotations
 

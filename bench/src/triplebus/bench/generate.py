@@ -1,5 +1,6 @@
-"""Generate LDIP-format task suites: every family of LDIP.md, implicit references of every
-kind, reference code built from each task's meaning, goals grounded in our simulator.
+"""Generate LDIP-format task suites: every LDIP family (docs/ARCHITECTURE.md), implicit
+references of every kind, reference code built from each task's meaning, goals grounded in
+our simulator.
 
 A task is built as meaning first — a list of clauses (`_Clause`) over resolved object names —
 and then rendered twice: to an instruction through a vocabulary (`TRAIN` or `HELD_OUT`, whose
@@ -27,7 +28,7 @@ from triplebus.services.sim.families import FAMILIES
 
 __all__ = ["FAMILIES", "HELD_OUT", "TRAIN", "Vocab", "build_task", "generate_suite"]
 
-"""The task families of LDIP.md (names as `triplebus.services.sim.families`)."""
+"""The LDIP task families (docs/ARCHITECTURE.md; names as `triplebus.services.sim.families`)."""
 
 _OBS_BLOCKS = {
     "red_block": ("red", "square"),
@@ -622,7 +623,7 @@ def _chain_mug_then(g: _Gen) -> tuple[list[_Clause], str]:
 
 def _plan(n: int, rng: random.Random) -> list[str]:
     """Families for n tasks: every family at least once (n >= 10), the rest weighted roughly
-    as LDIP.md's counts."""
+    as LDIP1_v1's counts (docs/ARCHITECTURE.md)."""
     weights = {
         "open_close_reset": 4,
         "gripper_move": 24,

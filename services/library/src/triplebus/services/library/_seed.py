@@ -27,7 +27,7 @@ SEED_FAMILIES = (
     "mass",
     "cannot",
 )
-"""LDIP task families (LDIP.md) the seed demonstrations are tagged with."""
+"""LDIP task families (docs/ARCHITECTURE.md, task files) the seed demonstrations are tagged with."""
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,5 @@
-"""The library process: `run_service` shell around `LibraryHandler` (STYLE 3)."""
+"""The library process: `run_service` shell around `LibraryHandler` (a thin shell around a pure
+handler, docs/ARCHITECTURE.md)."""
 
 from __future__ import annotations
 

@@ -1,11 +1,12 @@
 """Task family of an LDIP-style instruction, from keywords (for per-family reports).
 
-The families follow LDIP.md: open/close/reset, gripper-relative moves, move relative to an
-object, pick up, place next to, place in the middle, put in a mug, stack on blocks, stack on
-a mug, and combined long-horizon tasks. The classifier reads only the instruction, so it
-works for generated suites and for predictions without reference code. It is approximate
-by design (instructions are free text); it splits the instruction into clauses at
-"then"/"finally" and classifies each clause, then the sequence.
+The families are LDIP's (docs/ARCHITECTURE.md, task files): open/close/reset,
+gripper-relative moves, move relative to an object, pick up, place next to, place in the
+middle, put in a mug, stack on blocks, stack on a mug, and combined long-horizon tasks. The
+classifier reads only the instruction, so it works for generated suites and for predictions
+without reference code. It is approximate by design (instructions are free text); it splits
+the instruction into clauses at "then"/"finally" and classifies each clause, then the
+sequence.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ FAMILIES: tuple[str, ...] = (
     "stack_on_mug",
     "combined",
 )
-"""Every family `classify_family` can return, in LDIP.md order."""
+"""Every family `classify_family` can return, in the order docs/ARCHITECTURE.md lists them."""
 
 _PERSPECTIVE = re.compile(r"facing|i'm on your|i am on your|something i want")
 _OBJECT = re.compile(r"\b(block|blocks|cube|cubes|square|squares|mug|mugs|cup|cups|object)\b")
