@@ -9,13 +9,10 @@ import importlib
 import importlib.metadata
 import inspect
 import sys
-import tomllib
 import types
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parent.parent
+from workspace import ROOT, distributions, top_packages
 
 
 def test_every_api_the_sim_implements_has_exactly_one_entry_in_the_table() -> None:
@@ -41,21 +38,6 @@ def test_every_api_the_sim_implements_has_exactly_one_entry_in_the_table() -> No
     assert all(table[a.name] == a for a in load_seed().apis)
 
 
-def _distributions() -> dict[str, tuple[Path, set[str]]]:
-    """Distribution name -> (its source root, the distributions it declares)."""
-    out: dict[str, tuple[Path, set[str]]] = {}
-    for pp in sorted(ROOT.glob("*/pyproject.toml")) + sorted(ROOT.glob("*/*/pyproject.toml")):
-        if ".venv" in pp.parts or not (pp.parent / "src").is_dir():
-            continue
-        project = tomllib.loads(pp.read_text())["project"]
-        deps = {
-            d.split("[")[0].split(">")[0].split("=")[0].strip()
-            for d in project.get("dependencies", [])
-        }
-        out[project["name"]] = (pp.parent / "src", deps)
-    return out
-
-
 def _owner(module: str, packages: dict[str, str]) -> str | None:
     best = None
     for pkg, dist in packages.items():
@@ -67,7 +49,7 @@ def _owner(module: str, packages: dict[str, str]) -> str | None:
 
 
 def test_no_distribution_imports_another_ones_private_modules_or_an_undeclared_one() -> None:
-    dists = _distributions()
+    dists = distributions()
     packages: dict[str, str] = {}  # import package -> distribution
     for dist, (src, _) in dists.items():
         for init in src.rglob("__init__.py"):
@@ -96,20 +78,11 @@ def test_no_distribution_imports_another_ones_private_modules_or_an_undeclared_o
     assert not problems, "\n".join(sorted(set(problems)))
 
 
-def _top_packages() -> list[str]:
-    """The import package of every distribution (`triplebus.llm`, `triplebus.agents.solver`)."""
-    out = []
-    for src, _ in _distributions().values():
-        inits = sorted(src.rglob("__init__.py"), key=lambda p: len(p.parts))
-        out.append(".".join(inits[0].parent.relative_to(src).parts))
-    return sorted(out)
-
-
 def test_the_packages_are_the_ones_expected() -> None:
-    assert len(_top_packages()) == 16  # a new package must be added to the checks below too
+    assert len(top_packages()) == 16  # a new package must be added to the checks below too
 
 
-@pytest.mark.parametrize("package", _top_packages())
+@pytest.mark.parametrize("package", top_packages())
 def test_every_public_name_of_a_package_is_exported_and_every_export_exists(package: str) -> None:
     """What a package's `__init__` holds is what its `__all__` says: no implementation details
     or helper imports leak out as public names, and nothing listed is missing."""
@@ -133,7 +106,7 @@ def test_every_third_party_import_is_declared_by_its_distribution() -> None:
     backend, `openai` for the openai one, and so on."""
     owners = importlib.metadata.packages_distributions()
     problems = []
-    for dist, (src, deps) in _distributions().items():
+    for dist, (src, deps) in distributions().items():
         declared = {d.lower().replace("_", "-") for d in deps}
         for file in src.rglob("*.py"):
             for node in ast.walk(ast.parse(file.read_text())):

@@ -8,14 +8,10 @@ import sys
 from pathlib import Path
 
 import pytest
+from workspace import top_packages
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = [
-    "triplebus.schemas", "triplebus.runtime", "triplebus.policy", "triplebus.agents.simplifier",
-    "triplebus.agents.solver", "triplebus.agents.summarizer", "triplebus.agents.supervisor",
-    "triplebus.services.sim", "triplebus.services.perception", "triplebus.services.library",
-    "triplebus.services.recorder", "triplebus.services.llm", "triplebus.bench", "triplebus.cli",
-]  # fmt: skip
+PACKAGES = top_packages()  # every distribution's package, from the manifests
 
 
 def test_ruff_is_clean() -> None:

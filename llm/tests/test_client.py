@@ -18,6 +18,7 @@ from triplebus.llm import (
     LLMMalformedResponse,
     LLMReply,
     LLMTimeout,
+    LLMTruncated,
     OpenAIBackend,
     ReplayBackend,
 )
@@ -281,3 +282,39 @@ def test_the_planner_is_loaded_only_when_the_rules_backend_answers() -> None:
         [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
     ).stdout.split("\n")
     assert out[:2] == ["True False", "RulesBackendError True"]
+
+
+class Terse(FakeBackend):
+    """Cuts every answer off below a budget of 100 tokens, as a real server does."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__(cfg)
+        self.cfg = cfg
+
+    def complete(self, call: LLMCall) -> LLMReply:
+        self.calls.append(call)
+        budget = int(call.params.get("max_tokens", self.cfg.max_tokens))
+        if budget < 100:
+            raise LLMTruncated(model=self.model, max_tokens=budget, got='{"accept": tr')
+        return LLMReply(text='{"accept": true, "reason": ""}', model=self.model, backend="t")
+
+
+def test_an_answer_cut_off_is_asked_again_with_twice_the_budget() -> None:
+    records: list[ExchangeRecord] = []
+    backend = Terse(msgspec.structs.replace(model("m"), max_tokens=60))
+    client = LLMClient(backend.cfg, on_exchange=records.append, factory=lambda c: backend)
+    req = CritiqueRequest(header=H, proposal=SkillProposal(header=H), original_code="pri.x()")
+    reply = client.ask(CRITIC_PROMPT, req)
+    assert parse_critic_answer(reply.text).accept is True
+    assert [c.params.get("max_tokens") for c in backend.calls] == [None, 120]
+    assert [r.error.split(":")[0] for r in records] == ["LLMTruncated", ""]
+    # what was recorded replays: the recorded cut-off, then the recorded retry
+    replay = LLMClient(
+        model("r"), factory=lambda c: ReplayBackend([r.to_message(H) for r in records])
+    )
+    assert parse_critic_answer(replay.ask(CRITIC_PROMPT, req).text).accept is True
+    # cut off again at twice the budget: the role gets the typed error
+    tiny = Terse(msgspec.structs.replace(model("m"), max_tokens=20))
+    with pytest.raises(LLMTruncated):
+        LLMClient(tiny.cfg, factory=lambda c: tiny).ask(CRITIC_PROMPT, req)
+    assert [c.params.get("max_tokens") for c in tiny.calls] == [None, 40]

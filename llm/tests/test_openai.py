@@ -23,6 +23,7 @@ from triplebus.llm import (
     LLMMalformedResponse,
     LLMSecrets,
     LLMTimeout,
+    LLMTruncated,
     LLMUnavailable,
     OpenAIBackend,
     RetryPolicy,
@@ -211,6 +212,19 @@ def test_call_params_override_config(server: ChatServer, backend_for: Any) -> No
 
 
 @pytest.mark.timeout(10)
+def test_stop_sequences_from_the_config_are_sent_and_a_call_may_replace_them(
+    server: ChatServer, backend_for: Any
+) -> None:
+    b, _ = backend_for(stop=["```\n\n"])
+    b.complete(call())
+    b.complete(call(params={"stop": ["END"]}))
+    assert [s.body.get("stop") for s in server.seen] == [["```\n\n"], ["END"]]
+    plain, _ = backend_for()
+    plain.complete(call())
+    assert "stop" not in server.seen[2].body
+
+
+@pytest.mark.timeout(10)
 def test_json_schema_mode_sends_response_format(server: ChatServer, backend_for: Any) -> None:
     schema = CRITIC_PROMPT.response_schema()
     assert schema is not None
@@ -343,6 +357,10 @@ def test_cut_off_answer_is_malformed(server: ChatServer, backend_for: Any) -> No
         b.complete(call())
     assert "max_tokens" in str(ei.value)
     assert ei.value.raw == '{"tasks": ["Pick'
+    assert isinstance(ei.value, LLMTruncated) and ei.value.max_tokens == 3
+    with pytest.raises(LLMTruncated) as per_call:  # the budget the call itself asked for
+        b.complete(call(params={"max_tokens": 7}))
+    assert per_call.value.max_tokens == 7
 
 
 @pytest.mark.timeout(10)

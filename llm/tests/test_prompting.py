@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
+from typing import Any
 
+import msgspec
 import pytest
 from role_requests import H, scene
 from triplebus.llm import LLMConfigError
-from triplebus.llm.prompting import RolePrompt, render_apis
+from triplebus.llm.prompting import RolePrompt, estimate_tokens, render_apis
 from triplebus.policy.api import ENCAPSULATED_API_NAMES, builtin_api_defs
-from triplebus.schemas import SimplifyRequest, SolveRequest
+from triplebus.schemas import ChatMessage, SimplifyRequest, SolveRequest
 
 TERSE: RolePrompt[SimplifyRequest] = RolePrompt(
     role="terse",
@@ -60,3 +63,30 @@ def test_the_api_listing_is_the_table_without_the_encapsulated_apis() -> None:
         assert (f"- pri.{a.signature}\n  {a.doc}" in listed) == (
             a.name not in ENCAPSULATED_API_NAMES
         )
+
+
+def test_a_request_is_shrunk_until_prompt_and_answer_fit_the_context(tmp_path: Path) -> None:
+    (tmp_path / "terse.v1.md").write_text("<!-- role: user -->\n{{instruction}}\n")
+    words = " ".join(["word"] * 300)  # 1,499 characters: about 500 tokens by the estimate
+
+    def shorter(r: SimplifyRequest) -> SimplifyRequest | None:
+        half = r.instruction[: len(r.instruction) // 2]
+        return msgspec.structs.replace(r, instruction=half) if len(half) > 10 else None
+
+    prompt = dataclasses.replace(TERSE, shrink=shorter)
+    req = SimplifyRequest(header=H, instruction=words, scene=scene())
+    kw: dict[str, Any] = {"max_tokens": 50, "prompt_dir": tmp_path}
+    assert prompt.fitted_call(req, context_tokens=0, **kw).request is req
+    assert prompt.fitted_call(req, context_tokens=600, **kw).request is req
+    fitted = prompt.fitted_call(req, context_tokens=300, **kw)
+    assert isinstance(fitted.request, SimplifyRequest)
+    assert len(fitted.request.instruction) < len(words)
+    assert estimate_tokens(fitted.messages) + 50 <= 300
+    with pytest.raises(LLMConfigError, match="does not fit the model's context window"):
+        prompt.fitted_call(req, context_tokens=40, **kw)
+
+
+def test_the_token_estimate_errs_on_the_side_of_too_many() -> None:
+    # Qwen2.5-Coder's tokenizer: 979 tokens for this 3,631-character simplifier prompt
+    text = "x" * 3631
+    assert estimate_tokens([ChatMessage(role="user", content=text)]) >= 979

@@ -30,7 +30,7 @@ from triplebus.schemas import (
 
 H = Header(msg_id="test/1", sender="test", sent_ns=0, seq=1)
 
-# The six LDIP spots (LDIP.md): observable name, colour, shape alias, visual, partial name,
+# The six LDIP spots (docs/ARCHITECTURE.md, scenes): observable name, colour, shape alias, visual, partial name,
 # mass, x, y, yaw in degrees.
 _BLOCKS = [
     ("red_block", "red", "square_block", "cube", "block1", 0.01, 0.53727, 0.22536, 26.1),
@@ -337,3 +337,11 @@ def test_every_ldip1_instruction_gets_valid_code(rules: RulesBackend, ldip_file:
         assert used <= names, (t["instruction"], code)
         understood += 1
     assert understood == len(tasks_file)
+
+
+def test_solver_reports_what_the_simplifier_could_not_resolve(rules: RulesBackend) -> None:
+    _, code = solve(rules, ["Open the gripper."], unresolved=["the purple thing"])
+    assert code.startswith("pri.say(") and "the purple thing" in code
+    assert "gripper_ctrl" not in code  # doing part of it would guess at the intent
+    _, said = solve(rules, [], cannot="block4 is fixed in place")
+    assert said == "pri.say('block4 is fixed in place')"

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import msgspec
 import pytest
 from role_requests import H, requests, scene
 from triplebus.agents.solver.prompt import PROMPT, parse_answer
 from triplebus.llm import LLMMalformedResponse
+from triplebus.llm.prompting import estimate_tokens
 from triplebus.policy.api import builtin_api_defs
 from triplebus.schemas import ApiDef, SolveRequest
 
@@ -69,14 +71,87 @@ def test_parse_thought_and_code() -> None:
 
 
 @pytest.mark.parametrize(
+    ("text", "code"),
+    [
+        # one block per minimal task, as Qwen2.5-Coder-1.5B wrote them: one program, in order
+        (
+            "1. Open.\n```python\npri.gripper_ctrl('open')\n```\n2. Up.\n```python\n"
+            "pri.move_gripper_in_direction('up', 0.1)\n```",
+            "pri.gripper_ctrl('open')\npri.move_gripper_in_direction('up', 0.1)\n",
+        ),
+        # a final block restating the earlier ones is taken alone
+        (
+            "```python\npri.grab('a')\n```\nAll together:\n```python\npri.grab('a')\n"
+            "pri.reset_robot()\n```",
+            "pri.grab('a')\npri.reset_robot()\n",
+        ),
+        # the same block twice is said once
+        ("```python\npri.grab('a')\n```\n```python\npri.grab('a')\n```", "pri.grab('a')\n"),
+        # a closing fence missing (or eaten by a stop sequence) after complete code
+        ("Plan.\n```python\npri.grab('block1')\npri.reset_robot()\n", None),
+        # no fence at all, but a program
+        ("pri.grab('block1')\npri.reset_robot()", None),
+        # the main guard small models add out of habit
+        (
+            "```python\ndef main():\n    pri.grab('a')\n\nif __name__ == '__main__':\n"
+            "    main()\n```",
+            "def main():\n    pri.grab('a')\n\nmain()\n",
+        ),
+    ],
+)
+def test_parse_what_small_models_write(text: str, code: str | None) -> None:
+    expected = code or "pri.grab('block1')\npri.reset_robot()\n"
+    assert parse_answer(text).code == expected
+
+
+@pytest.mark.parametrize(
     ("text", "match"),
     [
-        ("pri.grab('block1')", "No python code block"),
-        ("```python\npri.grab('block1')\n", "cut off"),
-        ("```python\na()\n```\n```python\nb()\n```", "2 python blocks"),
+        ("I would grab the red block and then open the gripper.", "No python code"),
+        ("```python\npri.grab('block1')\nfor x in (", "cut off"),
         ("```python\n\n```", "empty"),
     ],
 )
 def test_parse_errors(text: str, match: str) -> None:
     with pytest.raises(LLMMalformedResponse, match=match):
         parse_answer(text)
+
+
+def test_unresolved_parts_and_the_reason_are_shown_beside_the_tasks() -> None:
+    base = SolveRequest(header=H, instruction="x", tasks=["Pick up block1."], scene=scene())
+    assert "Not resolved" not in text(base)
+    t = text(
+        SolveRequest(
+            header=H,
+            instruction="x",
+            tasks=["Pick up block1."],
+            scene=scene(),
+            unresolved=["the purple thing"],
+            cannot="no object is purple",
+        )
+    )
+    assert "1. Pick up block1.\nNot resolved to any object in the scene" in t
+    assert "- the purple thing" in t and "Not all of the request can be done: no object" in t
+    nothing = text(
+        SolveRequest(header=H, instruction="x", tasks=[], scene=scene(), cannot="block4 is fixed")
+    )
+    assert "(none: the request cannot be done as asked: block4 is fixed" in nothing
+    assert "pri.say" in nothing
+
+
+def test_a_small_context_drops_the_least_similar_demonstrations_then_api_sources() -> None:
+    full = requests()["solver"]
+    assert isinstance(full, SolveRequest)
+    demos = [
+        msgspec.structs.replace(full.demos[0], id=f"d{i}", task=f"Task {i}.") for i in range(3)
+    ]
+    req = msgspec.structs.replace(full, demos=demos)
+    size = estimate_tokens(PROMPT.render(req))
+    no_demo = msgspec.structs.replace(req, demos=[])
+    fitted = PROMPT.fitted_call(req, context_tokens=size + 100 - 1, max_tokens=100).request
+    assert isinstance(fitted, SolveRequest) and [d.id for d in fitted.demos] == ["d0", "d1"]
+    bare = PROMPT.fitted_call(
+        req, context_tokens=estimate_tokens(PROMPT.render(no_demo)) + 99, max_tokens=100
+    ).request
+    assert isinstance(bare, SolveRequest) and bare.demos == []
+    assert [a.source for a in bare.apis] == [""] and bare.apis[0].signature  # still callable

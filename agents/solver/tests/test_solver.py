@@ -1,7 +1,8 @@
 from __future__ import annotations
 
+import pytest
 from triplebus.agents.solver import Solver
-from triplebus.llm import LLMCall, LLMClient, LLMReply
+from triplebus.llm import LLMCall, LLMClient, LLMMalformedResponse, LLMReply
 from triplebus.runtime import FakeBus
 from triplebus.schemas import ModelConfig, SceneObservation, SolveRequest, SolveResult
 
@@ -36,3 +37,36 @@ def test_code_refused_by_static_check_is_regenerated_with_the_reason() -> None:
         1
     ].previous_code.startswith("import os")
     assert res.header.parent_id == req.header.msg_id and res.model == "scripted:two-tries"
+
+
+class ProseFirst(TwoTries):
+    """Answers in prose first, as SmolLM2 did; writes the program once told what was wrong."""
+
+    def complete(self, call: LLMCall) -> LLMReply:
+        assert isinstance(call.request, SolveRequest)
+        self.requests.append(call.request)
+        if not call.request.feedback:
+            text = "The task is to reset the robot. This task requires a few minimal tasks."
+        else:
+            text = "```python\npri.reset_robot()\n```"
+        return LLMReply(text=text, model=self.model, backend=self.name)
+
+
+def test_an_answer_the_parser_refuses_goes_back_to_the_model_with_the_reason() -> None:
+    bus, backend = FakeBus("solver"), ProseFirst()
+    client = LLMClient(ModelConfig(), role="solver", factory=lambda cfg: backend)  # type: ignore[arg-type,return-value]
+    req = SolveRequest(
+        header=bus.header(),
+        instruction="reset",
+        tasks=["reset the robot"],
+        scene=SceneObservation(header=bus.header(), scene="observable"),
+    )
+    res = Solver(bus, client, check_attempts=2).handle(req)
+    assert res.code.strip() == "pri.reset_robot()"
+    assert "could not be used" in backend.requests[1].feedback
+    assert "No python code found" in backend.requests[1].feedback
+    # with one attempt only, the refusal is the role's typed error
+    with pytest.raises(LLMMalformedResponse):
+        Solver(
+            bus, LLMClient(ModelConfig(), factory=lambda c: ProseFirst()), check_attempts=1
+        ).handle(req)  # type: ignore[arg-type,return-value]

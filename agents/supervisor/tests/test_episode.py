@@ -251,3 +251,30 @@ def test_a_reply_of_the_wrong_type_ends_the_episode_with_a_result() -> None:
     assert res.outcome == "error"
     assert "retrieve: library answered LibraryUpdate to RetrieveRequest" in res.error
     assert "expected RetrieveResult" in res.error
+
+
+def test_unresolved_parts_reach_the_solver_typed_not_as_tasks() -> None:
+    class Unsure(Scripted):
+        def complete(self, call: LLMCall) -> LLMReply:
+            if call.role == "simplifier":
+                self.calls.append(call)
+                text = json.dumps(
+                    {
+                        "tasks": ["close the gripper"],
+                        "unresolved": ["the purple thing"],
+                        "cannot": "no object is purple",
+                    }
+                )
+                return LLMReply(text=text, model=self.model, backend=self.name)
+            return super().complete(call)
+
+    net, backend = FakeNetwork(), Unsure()
+    _pipeline(net, backend)
+    res, _ = _submit(net, CFG)
+    solves = [c.request for c in backend.calls if c.role == "solver"]
+    assert solves and all(isinstance(r, SolveRequest) for r in solves)
+    for req in solves:
+        assert isinstance(req, SolveRequest)
+        assert req.tasks == ["close the gripper"]
+        assert req.unresolved == ["the purple thing"] and req.cannot == "no object is purple"
+    assert res.tasks == ["close the gripper"] and res.unresolved == ["the purple thing"]

@@ -17,6 +17,7 @@ Typical use in a role::
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -24,7 +25,12 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar, runtime_checkable
 
 import msgspec
-from triplebus.llm._errors import LLMConfigError, LLMMalformedResponse
+from triplebus.llm._errors import (
+    LLMConfigError,
+    LLMMalformedResponse,
+    LLMTruncated,
+    ReplayedError,
+)
 from triplebus.llm._factory import make_backend
 from triplebus.llm._secrets import LLMSecrets
 from triplebus.llm._types import LLMBackend, LLMCall, LLMReply
@@ -154,7 +160,8 @@ class LLMClient:
             return self._slot.in_flight
 
     def complete(self, call: LLMCall, *, prompt_version: str | None = None) -> LLMReply:
-        """Run `call` on the current backend, report it to `on_exchange`, return the reply.
+        """Run `call` on the current backend, report it to `on_exchange`, return the reply
+        (its `latency_s` the wall time measured here, as in the exchange).
 
         Raises:
             LLMConfigError: the client was closed.
@@ -189,6 +196,8 @@ class LLMClient:
             raise
         latency = time.monotonic() - t0
         self._release(slot)
+        if reply.latency_s != latency:  # the caller sees the time its exchange records
+            reply = msgspec.structs.replace(reply, latency_s=latency)
         self._report(call, slot, pv, latency, reply=reply)
         return reply
 
@@ -208,12 +217,36 @@ class LLMClient:
             version: prompt template version.
             params: per-call backend parameters (e.g. {"temperature": 0.7}).
 
+        When the config knows the model's context window (`context_tokens`), the request is
+        shrunk by the prompt's `shrink` until prompt and answer fit. An answer cut off at its
+        token budget is asked for once more with twice the budget; the reply's `latency_s`
+        then covers both calls.
+
         Raises:
-            LLMConfigError: no template for this version, or a request of another type.
+            LLMConfigError: no template for this version, a request of another type, or a
+                prompt that cannot be made to fit the context window.
             LLMError: the backend failed.
         """
-        call = prompt.call(request, version=version, params=params)
-        return self.complete(call, prompt_version=prompt.version_label(version))
+        label = prompt.version_label(version)
+        cfg = self.config
+        budget = int((params or {}).get("max_tokens", cfg.max_tokens))
+        fit = functools.partial(
+            prompt.fitted_call, request, context_tokens=cfg.context_tokens, version=version
+        )
+        t0 = time.monotonic()
+        try:
+            return self.complete(fit(max_tokens=budget, params=params), prompt_version=label)
+        except (LLMTruncated, ReplayedError) as cut:
+            # A replayed log repeats a recorded cut-off as a ReplayedError; the recorded retry
+            # follows it in the log.
+            if isinstance(cut, ReplayedError) and not cut.recorded_error.startswith("LLMTruncated"):
+                raise
+            budget = cut.max_tokens if isinstance(cut, LLMTruncated) else self.config.max_tokens
+        # Cut off at its budget: ask once more with twice the budget (the first attempt is on
+        # the record as a failed exchange). A second cut-off reaches the role.
+        bigger = {**(params or {}), "max_tokens": 2 * budget}
+        reply = self.complete(fit(max_tokens=2 * budget, params=bigger), prompt_version=label)
+        return msgspec.structs.replace(reply, latency_s=time.monotonic() - t0)
 
     def swap(self, cfg: ModelConfig) -> ModelConfig:
         """Switch to a backend for `cfg`; return the previous config.

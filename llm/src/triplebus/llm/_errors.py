@@ -7,6 +7,7 @@
         ├── LLMHTTPError           the endpoint answered with an HTTP error status
         ├── LLMUnavailable         the endpoint could not be reached (refused, DNS, TLS, ...)
         ├── LLMMalformedResponse   an answer arrived but is not what was asked for
+        │   └── LLMTruncated       the answer was cut off at its token budget
         ├── ReplayMiss             the replay log holds no answer for this prompt
         └── ReplayedError          the recorded call had failed, and replay repeats the failure
 
@@ -25,6 +26,7 @@ __all__ = [
     "LLMHTTPError",
     "LLMMalformedResponse",
     "LLMTimeout",
+    "LLMTruncated",
     "LLMUnavailable",
     "ReplayMiss",
     "ReplayedError",
@@ -138,6 +140,25 @@ class LLMMalformedResponse(LLMError):
         super().__init__(f"malformed {what}", expected=expected, got=preview(got), hint=hint)
         self.what = what
         self.raw = got
+
+
+class LLMTruncated(LLMMalformedResponse):
+    """The answer stopped at its token budget (`finish_reason = "length"`).
+
+    `LLMClient.ask` asks once more with a larger budget before this reaches a role.
+
+    Attributes:
+        max_tokens: the budget the answer ran into.
+    """
+
+    def __init__(self, *, model: str, max_tokens: int, got: str) -> None:
+        super().__init__(
+            what=f"answer of model {model!r}",
+            expected=f"a complete answer within max_tokens={max_tokens}",
+            got=got,
+            hint="The answer was cut off: raise `max_tokens` in the role's model config.",
+        )
+        self.max_tokens = max_tokens
 
 
 class ReplayMiss(LLMError):

@@ -32,6 +32,7 @@ from triplebus.llm._errors import (
     LLMHTTPError,
     LLMMalformedResponse,
     LLMTimeout,
+    LLMTruncated,
     LLMUnavailable,
 )
 from triplebus.llm._secrets import NO_API_KEY, LLMSecrets, resolve_api_key
@@ -181,6 +182,8 @@ class OpenAIBackend:
             "temperature": call.params.get("temperature", self.cfg.temperature),
             "max_tokens": call.params.get("max_tokens", self.cfg.max_tokens),
         }
+        if self.cfg.stop:
+            body["stop"] = list(self.cfg.stop)  # a call's own `stop` param replaces these
         body.update({k: v for k, v in call.params.items() if k not in _CONFIG_PARAMS})
         if self.cfg.json_schema and call.response_schema is not None:
             if self.cfg.json_format == "json_object":
@@ -263,9 +266,9 @@ class OpenAIBackend:
                 raise http from e
             http.__cause__ = e
             raise _Retryable(http, _retry_after(e)) from e
-        return self._decode(raw.http_response.content)
+        return self._decode(raw.http_response.content, body["max_tokens"])
 
-    def _decode(self, content: bytes) -> tuple[str, str, _Usage | None]:
+    def _decode(self, content: bytes, max_tokens: int) -> tuple[str, str, _Usage | None]:
         text = content.decode("utf-8", errors="replace")
         try:
             completion = _completion_decoder.decode(content)
@@ -294,12 +297,7 @@ class OpenAIBackend:
                 hint="The model refused or answered with a tool call; rephrase or swap models.",
             )
         if choice.finish_reason == "length":
-            raise LLMMalformedResponse(
-                what=f"answer of model {self.model!r}",
-                expected=f"a complete answer within max_tokens={self.cfg.max_tokens}",
-                got=choice.message.content,
-                hint="The answer was cut off: raise `max_tokens` in the role's model config.",
-            )
+            raise LLMTruncated(model=self.model, max_tokens=max_tokens, got=choice.message.content)
         return choice.message.content, completion.model, completion.usage
 
 

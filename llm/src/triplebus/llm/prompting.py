@@ -35,8 +35,10 @@ from triplebus.policy.api import builtin_api_defs
 from triplebus.schemas import ApiDef, ChatMessage, Message, SceneObservation
 
 __all__ = [
+    "CHARS_PER_TOKEN",
     "FENCE",
     "RolePrompt",
+    "estimate_tokens",
     "json_answer",
     "render_apis",
     "render_scene",
@@ -72,6 +74,8 @@ class RolePrompt(Generic[R]):
         fields: the placeholders its templates may use.
         values: the placeholder texts for one request.
         schema: JSON Schema of the answer for structured output; None for free text (code).
+        shrink: a smaller request for a prompt that does not fit the model's context window
+            (one step, e.g. one demonstration fewer), or None when nothing more can go.
     """
 
     role: str
@@ -80,6 +84,7 @@ class RolePrompt(Generic[R]):
     fields: frozenset[str]
     values: Callable[[R], dict[str, str]]
     schema: dict[str, Any] | None = None
+    shrink: Callable[[R], R | None] | None = None
 
     def version_label(self, version: str = "v1", *, prompt_dir: str | Path | None = None) -> str:
         """The label recorded in `LLMExchange.prompt_version`: `<role>.<version>+<sha8>`.
@@ -146,6 +151,46 @@ class RolePrompt(Generic[R]):
             response_schema=self.response_schema(),
         )
 
+    def fitted_call(
+        self,
+        request: R,
+        *,
+        context_tokens: int,
+        max_tokens: int,
+        version: str = "v1",
+        params: dict[str, Any] | None = None,
+        prompt_dir: str | Path | None = None,
+    ) -> LLMCall:
+        """`call`, with the request shrunk until prompt and answer fit `context_tokens`.
+
+        The prompt's size is estimated, not counted (`estimate_tokens`); 0 context tokens
+        means unknown, and the call is built as it is.
+
+        Raises:
+            LLMConfigError: the prompt does not fit even with everything optional left out.
+        """
+        kw: dict[str, Any] = {"version": version, "params": params, "prompt_dir": prompt_dir}
+        if context_tokens <= 0:
+            return self.call(request, **kw)
+        current = request
+        while True:
+            call = self.call(current, **kw)
+            need = estimate_tokens(call.messages) + max_tokens
+            if need <= context_tokens:
+                return call
+            smaller = self.shrink(current) if self.shrink is not None else None
+            if smaller is None:
+                break
+            current = smaller
+        raise LLMConfigError(
+            f"the {self.role} prompt does not fit the model's context window",
+            expected=f"prompt + answer within {context_tokens} tokens",
+            got=f"about {need} tokens ({max_tokens} of them for the answer) with nothing "
+            "more to leave out",
+            hint="Use a model with a larger context (the model service's `n_ctx`), a smaller "
+            "`max_tokens`, or fewer demonstrations (the supervisor's `k`).",
+        )
+
     def response_schema(self) -> dict[str, Any] | None:
         """A copy of the answer's JSON Schema (callers may change it freely)."""
         return copy.deepcopy(self.schema)
@@ -157,6 +202,18 @@ class RolePrompt(Generic[R]):
             self.fields,
             str(prompt_dir) if prompt_dir is not None else None,
         )
+
+
+CHARS_PER_TOKEN = 3.0
+"""For estimating prompt sizes: measured 3.57-3.94 characters per token for Qwen2.5-Coder's
+tokenizer on the four roles' prompts; 3.0 errs on the side of too many tokens."""
+
+_PER_MESSAGE = 8  # the chat template's role markers around each message
+
+
+def estimate_tokens(messages: Sequence[ChatMessage]) -> int:
+    """A generous estimate of how many tokens `messages` take in a chat template."""
+    return sum(math.ceil(len(m.content) / CHARS_PER_TOKEN) + _PER_MESSAGE for m in messages)
 
 
 @functools.lru_cache(maxsize=64)

@@ -110,7 +110,11 @@ class LLMRole:
             ) from exc
         log.info("model service %s: %s at %s", model.service, info.model, info.base_url)
         return msgspec.structs.replace(
-            model, backend="openai", model=info.model, base_url=info.base_url
+            model,
+            backend="openai",
+            model=info.model,
+            base_url=info.base_url,
+            context_tokens=model.context_tokens or info.n_ctx,
         )
 
     @property

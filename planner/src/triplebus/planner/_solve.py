@@ -258,6 +258,10 @@ def solve(req: SolveRequest) -> tuple[str, str, str]:
         p = parse_instruction(task, scene)
         actions.extend(p.actions)
         problems.extend(f"{u!r} ({r})" for u, r in zip(p.unresolved, p.reasons, strict=True))
+    problems.extend(f"{u!r} (not resolved to an object in the scene)" for u in req.unresolved)
+    if not req.tasks and req.cannot:
+        # The simplifier found nothing that can be done: report its reason, do not move.
+        return req.cannot, f"pri.say({req.cannot!r})", req.cannot
     if not req.tasks:
         problems.append("no minimal tasks were given")
     if problems:

@@ -184,6 +184,12 @@ class ModelConfig(msgspec.Struct, frozen=True, kw_only=True):
     # The instance of a `triplebus-llm` model service to use: its endpoint and model name
     # are asked over the bus (`ModelInfoRequest`) and replace `base_url` and `model`.
     service: str = ""
+    # The model's context window in tokens (0 = unknown: prompts are sent as they are). A
+    # model service fills it in; a role then trims its prompt to fit (the solver drops the
+    # least similar demonstrations first) instead of having the server refuse the call.
+    context_tokens: int = 0
+    # Where the answer ends: the server stops generating at any of these strings.
+    stop: list[str] = []
 
 
 class CameraInfo(msgspec.Struct, frozen=True, kw_only=True):
@@ -227,6 +233,7 @@ class EpisodeResult(Message, frozen=True, kw_only=True):
     score: float | None = None
     score_l2: float | None = None
     tasks: list[str] = []
+    unresolved: list[str] = []  # what the simplifier could not map to the scene
     code: str = ""
     attempts: int = 0
     executed_ok: bool = False
@@ -289,7 +296,12 @@ class RetrieveResult(Message, frozen=True, kw_only=True):
 
 
 class SolveRequest(Message, frozen=True, kw_only=True):
-    """Everything the solver needs; `feedback` carries the previous attempt's code and error."""
+    """Everything the solver needs; `feedback` carries the previous attempt's code and error.
+
+    `unresolved` are phrases of the instruction the simplifier could not map to any scene
+    object, and `cannot` its reason why the request (or part of it) cannot be done; the
+    solver's prompt shows both, so the code can report them with `pri.say` instead of guessing.
+    """
 
     instruction: str
     tasks: list[str]
@@ -300,6 +312,8 @@ class SolveRequest(Message, frozen=True, kw_only=True):
     previous_code: str = ""
     feedback: str = ""
     prompt_version: str = ""  # "" = the solver's configured prompt version
+    unresolved: list[str] = []
+    cannot: str = ""
 
 
 class SolveResult(Message, frozen=True, kw_only=True):

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import msgspec
 from triplebus.agents.solver.prompt import PROMPT, parse_answer
-from triplebus.llm import LLMClient, LLMRole, LLMRoleConfig
+from triplebus.llm import LLMClient, LLMMalformedResponse, LLMRole, LLMRoleConfig
 from triplebus.policy.api import BUILTIN_API_NAMES, ENCAPSULATED_API_NAMES
 from triplebus.policy.check import check_code
 from triplebus.runtime import Bus, Handler, Node
@@ -40,8 +40,20 @@ class Solver:
         current = req
         version = req.prompt_version or self.prompt_version  # a method may pick its prompt
         for attempt in range(self.check_attempts):
-            reply = self.client.ask(PROMPT, current, version=version)
-            answer = parse_answer(reply.text)
+            try:
+                reply = self.client.ask(PROMPT, current, version=version)
+                answer = parse_answer(reply.text)
+            except LLMMalformedResponse as unusable:
+                if attempt == self.check_attempts - 1:
+                    raise
+                # Say what was wrong with the answer, as with the check's refusals below.
+                current = msgspec.structs.replace(
+                    req,
+                    feedback=f"Your answer could not be used: {unusable.hint} Answer with at "
+                    "most a few sentences, then the whole program in one ```python block.",
+                    attempt=req.attempt,
+                )
+                continue
             violations = check_code(answer.code, api_names=api_names)
             if not violations or attempt == self.check_attempts - 1:
                 break

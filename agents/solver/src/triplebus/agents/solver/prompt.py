@@ -8,7 +8,9 @@ little reasoning, then one ```python block with the whole program.
 
 from __future__ import annotations
 
+import ast
 import re
+import textwrap
 from collections.abc import Sequence
 
 import msgspec
@@ -53,15 +55,48 @@ def _render_feedback(req: SolveRequest) -> str:
     return "\n".join(lines)
 
 
+def _render_task_section(req: SolveRequest) -> str:
+    # A request without `unresolved` or `cannot` renders exactly as before these fields existed,
+    # so recorded logs keep replaying.
+    if not req.tasks and req.cannot:
+        return (
+            f"(none: the request cannot be done as asked: {req.cannot.strip()} "
+            "Say so with pri.say(...) and do not move.)"
+        )
+    lines = [render_tasks(req.tasks)]
+    if req.unresolved:
+        lines.append(
+            "Not resolved to any object in the scene (never guess an object for these; if a "
+            "task needs one, say so with pri.say(...)):"
+        )
+        lines += [f"- {u}" for u in req.unresolved]
+    if req.cannot:
+        lines.append(f"Not all of the request can be done: {req.cannot.strip()}")
+    return "\n".join(lines)
+
+
 def _values(req: SolveRequest) -> dict[str, str]:
     return {
         "scene": render_scene(req.scene),
         "apis": render_apis(req.apis, with_source=True),
         "demos": _render_demos(req.demos),
         "instruction": req.instruction,
-        "tasks": render_tasks(req.tasks),
+        "tasks": _render_task_section(req),
         "feedback": _render_feedback(req),
     }
+
+
+def _shrink(req: SolveRequest) -> SolveRequest | None:
+    """One step smaller for a small context window: demonstrations go first, the least
+    similar (last retrieved) one at a time, then the sources of learned APIs (their
+    signatures and docs stay, so the code can still call them)."""
+    if req.demos:
+        return msgspec.structs.replace(req, demos=req.demos[:-1])
+    if any(a.source for a in req.apis):
+        return msgspec.structs.replace(
+            req, apis=[msgspec.structs.replace(a, source="") for a in req.apis]
+        )
+    return None
 
 
 PROMPT: RolePrompt[SolveRequest] = RolePrompt(
@@ -71,6 +106,7 @@ PROMPT: RolePrompt[SolveRequest] = RolePrompt(
     fields=frozenset({"scene", "apis", "demos", "instruction", "tasks", "feedback"}),
     values=_values,
     schema=None,  # the answer is code, not JSON
+    shrink=_shrink,
 )
 
 
@@ -81,48 +117,101 @@ class SolverAnswer(msgspec.Struct, frozen=True, kw_only=True):
     thought: str = ""
 
 
-def parse_answer(text: str) -> SolverAnswer:
-    """Parse optional reasoning followed by exactly one fenced python block.
+_PY_TAGS = ("python", "py", "python3")
+_OPEN_FENCE = re.compile(r"```[ \t]*([A-Za-z0-9_+-]*)[ \t]*\n")
+_MAIN_GUARD = re.compile(r"""^if\s+__name__\s*==\s*['"]__main__['"]\s*:\s*$""")
 
-    A block tagged `python`/`py`/`python3` is taken; an untagged block is accepted when it is
-    the only block. Text after the block is ignored.
+
+def _parses(code: str) -> bool:
+    try:
+        ast.parse(code)
+    except SyntaxError:
+        return False
+    return True
+
+
+def _without_main_guard(code: str) -> str:
+    """`if __name__ == "__main__":` blocks, which small models add out of habit, replaced by
+    their bodies: the sandbox runs the program as it stands, and refuses `__name__`."""
+    try:
+        tree = ast.parse(code)
+    except SyntaxError:
+        return code
+    lines = code.split("\n")
+    for node in reversed(tree.body):
+        if (
+            isinstance(node, ast.If)
+            and not node.orelse
+            and _MAIN_GUARD.match(lines[node.lineno - 1])
+        ):
+            end = node.end_lineno or node.lineno
+            body = textwrap.dedent("\n".join(lines[node.lineno : end]))
+            lines[node.lineno - 1 : end] = body.split("\n")
+    out = "\n".join(lines)
+    return out if _parses(out) else code
+
+
+def _code_blocks(text: str) -> tuple[list[re.Match[str]], str | None]:
+    """The closed python (or untagged) blocks, and the body of a last block left unclosed."""
+    closed = list(FENCE.finditer(text))
+    tagged = [b for b in closed if b.group(1).lower() in _PY_TAGS]
+    blocks = tagged or [b for b in closed if b.group(1) == ""]
+    tail_from = closed[-1].end() if closed else 0
+    opened = _OPEN_FENCE.search(text, tail_from)
+    unclosed = None
+    if opened and opened.group(1).lower() in (*_PY_TAGS, "") and "```" not in text[opened.end() :]:
+        unclosed = text[opened.end() :]
+    return blocks, unclosed
+
+
+def parse_answer(text: str) -> SolverAnswer:
+    """The program in a solver's answer, as models really write it.
+
+    Taken, in this order:
+    - the fenced python blocks (tagged `python`/`py`/`python3`, or untagged when none is
+      tagged; other languages are ignored). Several blocks, as small models write one per
+      minimal task, are one program in their order, unless one of them already holds all
+      the others (a final complete version), which is then taken alone;
+    - a last block whose closing fence is missing, when what follows the opening fence is
+      complete Python (a stop sequence or a forgotten fence); cut off mid-statement, it is
+      refused as truncated;
+    - an answer with no fence at all that is Python calling `pri`.
+    The reasoning is the text before the first block. An `if __name__ == "__main__":` guard
+    is replaced by its body.
 
     Raises:
-        LLMMalformedResponse: no block, an unclosed block, several python blocks, or empty code.
+        LLMMalformedResponse: no code, code cut off, or an empty program.
     """
-    blocks = list(FENCE.finditer(text))
-    tagged = [b for b in blocks if b.group(1).lower() in ("python", "py", "python3")]
-    if len(tagged) > 1:
-        raise LLMMalformedResponse(
-            what="solver answer",
-            expected="exactly one ```python block",
-            got=text,
-            hint=f"The answer has {len(tagged)} python blocks; the whole program must be in one.",
-        )
-    if tagged:
-        block = tagged[0]
-    elif len(blocks) == 1 and blocks[0].group(1) == "":
-        block = blocks[0]
-    else:
-        unclosed = text.count("```") % 2 == 1
+    blocks, unclosed = _code_blocks(text)
+    pieces = [b.group(2).strip() for b in blocks]
+    if unclosed is not None and unclosed.strip():
+        if not _parses(unclosed):
+            raise LLMMalformedResponse(
+                what="solver answer",
+                expected="a complete ```python block",
+                got=text,
+                hint="The code block is not closed and its code is cut off: the answer was "
+                "probably cut off by `max_tokens`.",
+            )
+        pieces.append(unclosed.strip())
+    start = blocks[0].start() if blocks else None
+    if not pieces and "```" not in text and "pri." in text and _parses(text):
+        pieces, start = [text.strip()], 0
+    pieces = list(dict.fromkeys(p for p in pieces if p))  # a block repeated is said once
+    if not pieces:
         raise LLMMalformedResponse(
             what="solver answer",
             expected="reasoning (optional) then one ```python fenced block",
             got=text,
-            hint=(
-                "The code block is not closed: the answer was probably cut off by `max_tokens`."
-                if unclosed
-                else "No python code block found: the model must answer with ```python ... ```."
-            ),
+            hint="No python code found: the model must answer with ```python ... ```."
+            if "```" not in text
+            else "The code block is empty.",
         )
-    code = block.group(2).strip()
-    if not code:
-        raise LLMMalformedResponse(
-            what="solver answer",
-            expected="a non-empty python block",
-            got=text,
-            hint="The code block is empty.",
-        )
-    thought = text[: block.start()].strip()
+    whole = [p for p in pieces if all(q in p for q in pieces)]
+    code = whole[0] if whole else "\n".join(pieces)
+    if start is None:
+        opened = _OPEN_FENCE.search(text)
+        start = opened.start() if opened else 0
+    thought = text[:start].strip()
     thought = re.sub(r"^(thought|reasoning)\s*:\s*", "", thought, flags=re.I)
-    return SolverAnswer(code=code + "\n", thought=thought)
+    return SolverAnswer(code=_without_main_guard(code) + "\n", thought=thought)

@@ -169,6 +169,8 @@ class _Episode:
         self.last: Message = sub
         self.models: dict[str, str] = {}
         self.tasks: list[str] = []
+        self.unresolved: list[str] = []
+        self.cannot = ""
         self.code = ""
         self.attempts = 0
         self.exe: ExecuteResult | None = None
@@ -265,6 +267,7 @@ class Supervisor:
             score=sc,
             score_l2=sc2,
             tasks=ep.tasks,
+            unresolved=ep.unresolved,
             code=ep.code,
             attempts=ep.attempts,
             executed_ok=bool(exe and exe.ok),
@@ -318,11 +321,10 @@ class Supervisor:
             ep, "simplify", "simplifier", req, self.cfg.timeouts.simplify, SimplifyResult
         )
         ep.models["simplifier"] = res.model
-        tasks = list(res.tasks)
-        if res.cannot and not tasks:
-            tasks = [f"report: {res.cannot}"]
-        # Unresolved parts travel verbatim, so the solver can still try or report them.
-        return tasks + [f"(unresolved) {u}" for u in res.unresolved]
+        # What could not be resolved travels beside the tasks, typed: the solver's prompt shows
+        # it, so the code can report it rather than guess.
+        ep.unresolved, ep.cannot = list(res.unresolved), res.cannot
+        return list(res.tasks)
 
     def _retrieve(self, ep: _Episode) -> tuple[list[Any], list[ApiDef]]:
         req = RetrieveRequest(header=self._h(ep), queries=ep.tasks, k=self.cfg.k)
@@ -355,6 +357,8 @@ class Supervisor:
                 previous_code=previous,
                 feedback=feedback,
                 prompt_version=method.solver_prompt,
+                unresolved=ep.unresolved,
+                cannot=ep.cannot,
             )
             sol = self._ask(ep, "solve", "solver", req, t.solve, SolveResult)
             ep.models["solver"] = sol.model
