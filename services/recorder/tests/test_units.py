@@ -33,7 +33,6 @@ from triplebus.services.recorder import (
     TopicTypeChanged,
     compare_payloads,
     load_recorder_config,
-    read_llm_exchanges,
     read_messages,
     recover,
 )
@@ -46,7 +45,7 @@ def _event(seq: int, sender: str = "s") -> bytes:
 
 def test_type_change_on_a_topic_is_refused_and_finish_is_idempotent() -> None:
     buf = io.BytesIO()
-    key = topics.submit(NS).key
+    key = topics.rpc_request(NS, "supervisor", "sup-1").key
     lg = McapLog(buf)
     lg.write(key, _event(1), 1)  # payload verbatim; the channel type comes from the key
     with pytest.raises(TopicTypeChanged, match="cannot change"):
@@ -163,9 +162,8 @@ def test_read_messages_and_llm_exchanges_feed_the_replay_backend(tmp_path: Path)
     assert [m for _, _, m in got] == [m for _, m in msgs]
     solver = list(read_messages(path, topics=["triplebus/*/rpc/solver/*/rep"]))
     assert [type(m) for _, _, m in solver] == [SolveResult, SolveResult]
-    ex = read_llm_exchanges(path)
+    ex = list(read_exchanges(path))  # the replay backend's reader: the one reader of exchanges
     assert len(ex) == 1 and isinstance(ex[0], LLMExchange)
-    assert list(read_exchanges(path)) == ex  # the replay backend's own reader agrees
     assert ReplayBackend.from_exchanges(ex).total == 1
 
 

@@ -2,8 +2,8 @@
 
     Recorder / RecorderConfig / run      record a namespace into rotating, crash-safe files
     McapLog                              the typed writer (one channel per key, verbatim bytes)
-    LogReader, read_messages,            readers that also read crashed files
-    read_llm_exchanges
+    LogReader, read_messages             readers that also read crashed files (the LLM
+                                         exchanges: `triplebus.llm.read_exchanges`)
     recover                              crashed file -> finished, indexed file
     compare_payloads                     same messages up to ids and times?
 
@@ -34,7 +34,6 @@ from triplebus.services.recorder._read import (
     RecoverReport,
     compare_payloads,
     json_diff,
-    read_llm_exchanges,
     read_messages,
     recover,
 )
@@ -66,7 +65,6 @@ __all__ = [
     "load_recorder_config",
     "main",
     "parse_header",
-    "read_llm_exchanges",
     "read_messages",
     "recover",
     "run",

@@ -20,8 +20,8 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from triplebus.runtime import key_matches
-from triplebus.schemas import LLMExchange, topics
 from triplebus.schemas import Message as WireMessage
+from triplebus.schemas import topics
 from triplebus.services.recorder._errors import LogReadError
 from triplebus.services.recorder._log import McapLog, parse_header
 from triplebus.services.recorder._meta import (
@@ -41,7 +41,6 @@ __all__ = [
     "RecoverReport",
     "compare_payloads",
     "json_diff",
-    "read_llm_exchanges",
     "read_messages",
     "recover",
 ]
@@ -231,20 +230,6 @@ def read_messages(
         except (msgspec.DecodeError, msgspec.ValidationError):
             continue
         yield m.topic, m.log_ns, msg
-
-
-def read_llm_exchanges(path: str | Path) -> list[LLMExchange]:
-    """Every `LLMExchange` of a log in recorded order (what the `replay` LLM backend needs:
-    `ReplayBackend.from_exchanges(read_llm_exchanges(path))`).
-
-    Raises:
-        LogReadError: the file is missing or not MCAP.
-    """
-    out: list[LLMExchange] = []
-    for _, _, msg in read_messages(path, topics=["triplebus/*/llm/*/*"]):
-        if isinstance(msg, LLMExchange):
-            out.append(msg)
-    return out
 
 
 # --- recovery ----------------------------------------------------------------------------
