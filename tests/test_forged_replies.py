@@ -8,6 +8,7 @@ waited) and gets the genuine reply."""
 
 from __future__ import annotations
 
+import queue
 import sys
 from pathlib import Path
 
@@ -15,7 +16,7 @@ import msgspec
 import pytest
 from busproc import Proc, free_port, jline
 from triplebus.runtime import BusConfig, Node, NodeConfig
-from triplebus.schemas import ExecuteRequest, ExecuteResult
+from triplebus.schemas import Event, ExecuteRequest, ExecuteResult, topics
 
 pytestmark = pytest.mark.slow
 
@@ -39,6 +40,8 @@ def test_a_reply_from_any_other_instance_is_not_taken() -> None:
         for p in procs[1:]:
             p.expect("ready", 30)
         with Node(NodeConfig(role="cli", ns="t", instance="c1", bus=bus, heartbeat_s=0)) as cli:
+            events: queue.Queue[Event] = queue.Queue()
+            cli.subscribe(topics.event("t", "cli", "c1"), events.put)
             # Both tokens: each is declared after its node's subscriptions.
             assert sorted(cli.wait_for_peers("sim", 2, 20)) == ["evil", "w1"]
             # The genuine instance answers once the forgeries have gone by.
@@ -49,8 +52,12 @@ def test_a_reply_from_any_other_instance_is_not_taken() -> None:
             assert isinstance(rep, ExecuteResult)
             assert (rep.worker, rep.header.sender) == ("w1", "w1")
             assert forged["forged"] == rep.header.parent_id
-            # All three arrived while the request waited, and were refused.
+            # All three arrived while the request waited, and were refused; the first is
+            # reported as an event on the requester's event topic.
             assert cli._pending.foreign == 3, "".join(impostor.stderr)
+            ev = events.get(timeout=10)
+            assert ev.kind == "foreign_reply" and ev.detail["request"] == rep.header.parent_id
+            assert events.empty()
     finally:
         for p in procs:
             p.stop()

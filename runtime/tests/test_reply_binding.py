@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 from triplebus.runtime import FakeNetwork
 from triplebus.runtime._bus import Pending, header_factory
-from triplebus.schemas import ExecuteRequest, ExecuteResult, Message, topics
+from triplebus.schemas import Event, ExecuteRequest, ExecuteResult, Message, topics
 
 
 def _forged(req: Message, sender: str) -> ExecuteResult:
@@ -40,6 +40,9 @@ def test_a_reply_from_another_instance_is_refused(key_instance: str, sender: str
     assert isinstance(rep, ExecuteResult)
     assert rep.worker == "w1" and rep.header.sender == "w1"
     assert cli._pending.foreign == 1
+    events = [e for e in net.messages(Event) if e.kind == "foreign_reply"]
+    assert [e.detail["request"] for e in events] == [rep.header.parent_id]
+    assert events[0].header.sender == "c1" and events[0].detail["sender"] == sender
     forged = [m for m in net.messages(ExecuteResult) if m.header.sender == sender != "w1"]
     assert forged or sender == "w1"  # the forgery was on the bus, and was not taken
 
@@ -57,3 +60,21 @@ def test_pending_binds_each_attempt_to_its_instance() -> None:
     assert pending.resolve(reply, "sim", "w2") and fut.result(0) is reply
     assert not pending.resolve(reply, "sim", "w2")  # answered once
     assert pending.foreign == 1
+
+
+def test_only_the_first_foreign_reply_to_a_request_is_reported() -> None:
+    seen: list[tuple[str, str, str]] = []
+    pending = Pending(
+        on_foreign=lambda r, role, inst, asked: seen.append((r.header.sender, inst, asked))
+    )
+    req = ExecuteRequest(header=header_factory("c1")(), code="x = 1")
+    pending.add(req.header.msg_id, "sim", "w1")
+    for sender in ("evil", "evil", "mallory"):
+        forged = ExecuteResult(header=header_factory(sender)(parent=req), ok=True)
+        assert not pending.resolve(forged, "sim", sender)
+    assert pending.foreign == 3 and seen == [("evil", "evil", "w1")]
+    # A request that ends (here: its timeout) forgets it was reported.
+    pending.discard(req.header.msg_id)
+    pending.add(req.header.msg_id, "sim", "w1")
+    assert not pending.resolve(forged, "sim", "mallory")
+    assert seen[-1] == ("mallory", "mallory", "w1")

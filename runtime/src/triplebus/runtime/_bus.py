@@ -214,14 +214,17 @@ class Pending:
     A reply completes a request only when it answers that request (`parent_id`), arrived on
     the reply key of the instance the request was sent to, and names that instance as its
     sender. A reply from anyone else, even one carrying the right id, is refused and leaves
-    the request waiting for its own (`foreign` counts them). On a bus with access control
-    the key is what the router vouches for: only the role's identity may publish on
-    `rpc/<role>/*/rep` (see `triplebus.runtime.access`).
+    the request waiting for its own (`foreign` counts them; the first one per request is
+    logged and handed to `on_foreign(reply, role, instance, asked_instance)`). On a bus with
+    access control the key is what the router vouches for: only the role's identity may
+    publish on `rpc/<role>/*/rep` (see `triplebus.runtime.access`).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, on_foreign: Callable[[Message, str, str, str], None] | None = None) -> None:
         self._lock = threading.Lock()
         self._by_id: dict[str, tuple[str, str, Future[Message]]] = {}
+        self._flagged: set[str] = set()
+        self._on_foreign = on_foreign
         self.foreign = 0
 
     def add(self, msg_id: str, role: str, instance: str) -> Future[Message]:
@@ -233,6 +236,7 @@ class Pending:
     def discard(self, msg_id: str) -> None:
         with self._lock:
             self._by_id.pop(msg_id, None)
+            self._flagged.discard(msg_id)
 
     def resolve(self, reply: Message, role: str, instance: str) -> bool:
         """Complete the request `reply` answers, if `instance` of `role` (the reply key it
@@ -243,13 +247,20 @@ class Pending:
             entry = self._by_id.get(rid)
             if entry is None:
                 return False
-            if (entry[0], entry[1]) != (role, instance) or reply.header.sender != instance:
-                self.foreign += 1
-                foreign = entry
-            else:
+            if (entry[0], entry[1]) == (role, instance) and reply.header.sender == instance:
                 del self._by_id[rid]
-                foreign = None
-        if foreign is not None:
+                self._flagged.discard(rid)
+                first = None
+            else:
+                self.foreign += 1
+                first = rid not in self._flagged
+                self._flagged.add(rid)
+        if first is None:
+            fut = entry[2]
+            if not fut.done():
+                fut.set_result(reply)
+            return True
+        if first:
             log.warning(
                 "refused a %s from %r on %s/%s's reply key for request %s, which went to %s/%s",
                 type(reply).__name__,
@@ -257,20 +268,19 @@ class Pending:
                 role,
                 instance,
                 rid,
-                foreign[0],
-                foreign[1],
+                entry[0],
+                entry[1],
             )
-            return False
-        fut = entry[2]
-        if not fut.done():
-            fut.set_result(reply)
-        return True
+            if self._on_foreign is not None:
+                self._on_foreign(reply, role, instance, entry[1])
+        return False
 
     def fail_instance(self, role: str, instance: str, exc_factory: Callable[[], Exception]) -> int:
         """Fail every request waiting on an instance that just died."""
         with self._lock:
             dead = [k for k, (r, i, _) in self._by_id.items() if r == role and i == instance]
             entries = [self._by_id.pop(k) for k in dead]
+            self._flagged.difference_update(dead)
         for _, _, fut in entries:
             if not fut.done():
                 fut.set_exception(exc_factory())

@@ -146,7 +146,7 @@ class FakeBus:
         self.header: Callable[..., Header] = header_factory(self.instance)
         self.dropped_malformed = 0
         self._peers = PeerTable()
-        self._pending = Pending()
+        self._pending = Pending(on_foreign=self._foreign_reply)
         self._replies = ReplyCache()
         self._subs: list[_FakeSub] = []
         self._reply_roles: set[str] = set()
@@ -208,6 +208,21 @@ class FakeBus:
         self.network._subscribe(sub)
         self._subs.append(sub)
         return sub
+
+    def _foreign_reply(self, reply: Message, role: str, instance: str, asked: str) -> None:
+        # As `Node._foreign_reply`: one event per request.
+        h = reply.header
+        self.publish(
+            topics.event(self.ns, self.role, self.instance),
+            Event(
+                header=self.header(),
+                level="warning",
+                kind="foreign_reply",
+                message=f"refused a {type(reply).__name__} from {h.sender!r} on "
+                f"{role}/{instance}'s reply key for {h.parent_id}, which went to {role}/{asked}",
+                detail={"request": h.parent_id, "sender": h.sender, "key_instance": instance},
+            ),
+        )
 
     def serve(self, handler: Handler, concurrency: int = 1) -> None:
         rep_topic = topics.rpc_reply(self.ns, self.role, self.instance)

@@ -292,7 +292,7 @@ class Node:
         self.stats = NodeStats()
         self.header: Callable[..., Header] = header_factory(self.instance)
         self._peers = PeerTable()
-        self._pending = Pending()
+        self._pending = Pending(on_foreign=self._foreign_reply)
         self._replies = ReplyCache()
         self._publishers: dict[str, Any] = {}
         self._pub_lock = threading.Lock()
@@ -565,6 +565,20 @@ class Node:
         log.warning("%s", err)
         self.report(
             "malformed_payload", str(err), key=err.key, expected=err.expected, size=err.size
+        )
+
+    def _foreign_reply(self, reply: Message, role: str, instance: str, asked: str) -> None:
+        """A reply to a request of ours from another instance than the one asked: refused
+        (`Pending`); say so once per request, for the log of the deployment."""
+        h = reply.header
+        self.report(
+            "foreign_reply",
+            f"refused a {type(reply).__name__} from {h.sender!r} on {role}/{instance}'s reply "
+            f"key for {h.parent_id}, which went to {role}/{asked}",
+            request=h.parent_id,
+            sender=h.sender,
+            key_instance=instance,
+            asked=asked,
         )
 
     def report(self, kind: str, message: str, level: str = "warning", **detail: Any) -> None:
