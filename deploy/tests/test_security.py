@@ -83,6 +83,25 @@ def test_the_issue_rules_hold_in_the_table() -> None:
     assert not permits(None, "subscribe", "triplebus/lab/status/sim/s1")
 
 
+def test_the_table_names_only_keys_of_triplebus_topics_and_every_role() -> None:
+    from triplebus.runtime.access import TABLE, grants
+    from triplebus.schemas import topics
+
+    assert set(topics.RPC) <= set(KINDS)  # every serving role has its identity kind
+    assert set(topics.ROLES) - {"cli"} <= set(KINDS)
+    for kind in KINDS:
+        g = grants(kind)
+        for rel in (*g.publish, *g.subscribe, *g.token):
+            if rel == "**":
+                continue
+            concrete = "/".join("x/y" if c == "**" else "x" if c == "*" else c
+                                for c in rel.split("/"))  # fmt: skip
+            if concrete.startswith("alive/"):
+                continue  # liveliness tokens carry no message type
+            topics.type_for_key(f"triplebus/lab/{concrete}")  # raises for a key of no topic
+    assert TABLE["recorder"].subscribe == ("**",)
+
+
 def test_each_identity_is_one_subject_binding_its_certificate_to_its_user() -> None:
     ids = default_identities(["alice", "bob"])
     conf = acl(ids)
