@@ -155,3 +155,27 @@ def test_a_small_context_drops_the_least_similar_demonstrations_then_api_sources
     ).request
     assert isinstance(bare, SolveRequest) and bare.demos == []
     assert [a.source for a in bare.apis] == [""] and bare.apis[0].signature  # still callable
+
+
+def test_the_answer_says_how_the_code_was_written() -> None:
+    assert parse_answer("```python\npri.grab('a')\n```").form == "block"
+    assert parse_answer("```python\na()\n```\n```python\nb()\n```").form == "blocks"
+    assert parse_answer("Plan.\n```python\npri.grab('a')\n").form == "unclosed"
+    assert parse_answer("pri.grab('a')").form == "bare"
+
+
+def test_task_lines_copied_into_the_code_become_comments() -> None:
+    # Qwen2.5-Coder-1.5B's answer to the handcrafted solver request (tests/role_requests.py)
+    qwen = (
+        "The problem was that the object 'block9' does not exist in the scene. The correct "
+        "object to use is 'block1'. Here's the corrected program:\n\n```python\n"
+        "def put_into_mug(obj, mug):\n    pri.grab(obj)\n    pri.gripper_ctrl('open')\n\n"
+        "# Minimal tasks (do them in this order):\n1. Pick up block1.\n"
+        "2. Put block1 into black_mug.\n\n# Corrected code:\nput_into_mug('block1', 'black_mug')"
+        "\n```\n\nThis program will correctly pick up the block and put it into the black mug."
+    )
+    a = parse_answer(qwen)
+    assert "# 1. Pick up block1.\n# 2. Put block1 into black_mug." in a.code
+    assert a.repairs == ["numbered task lines made comments"] and a.form == "block"
+    assert a.thought.startswith("The problem was")
+    assert "correctly pick up" not in a.code

@@ -18,6 +18,7 @@ _PROVIDERS = (
     "triplebus.services.library.cli",
     "triplebus.services.recorder.cli",
     "triplebus.services.perception.cli",
+    "triplebus.agents.solver.cli",
     "triplebus.bench.cli",
 )
 

@@ -12,6 +12,7 @@ import ast
 import re
 import textwrap
 from collections.abc import Sequence
+from typing import Literal
 
 import msgspec
 from triplebus.llm import LLMMalformedResponse
@@ -111,15 +112,23 @@ PROMPT: RolePrompt[SolveRequest] = RolePrompt(
 
 
 class SolverAnswer(msgspec.Struct, frozen=True, kw_only=True):
-    """The solver's answer: policy code and the reasoning written before it."""
+    """The solver's answer: policy code and the reasoning written before it.
+
+    `form` says how the code was written: "block" (one fenced block, as asked), "blocks"
+    (several, joined), "unclosed" (the closing fence missing), "bare" (no fence); `repairs`
+    lists what the parser changed to make it a program (each a short phrase).
+    """
 
     code: str
     thought: str = ""
+    form: Literal["block", "blocks", "unclosed", "bare"] = "block"
+    repairs: list[str] = []
 
 
 _PY_TAGS = ("python", "py", "python3")
 _OPEN_FENCE = re.compile(r"```[ \t]*([A-Za-z0-9_+-]*)[ \t]*\n")
 _MAIN_GUARD = re.compile(r"""^if\s+__name__\s*==\s*['"]__main__['"]\s*:\s*$""")
+_NUMBERED = re.compile(r"^\s*\d+[.)]\s+\S")  # "1. Pick up block1." copied from the prompt
 
 
 def _parses(code: str) -> bool:
@@ -209,9 +218,29 @@ def parse_answer(text: str) -> SolverAnswer:
         )
     whole = [p for p in pieces if all(q in p for q in pieces)]
     code = whole[0] if whole else "\n".join(pieces)
+    form: Literal["block", "blocks", "unclosed", "bare"]
+    if start == 0 and not blocks and unclosed is None:
+        form = "bare"
+    elif unclosed is not None and unclosed.strip():
+        form = "unclosed"
+    else:
+        form = "block" if len(pieces) == 1 or whole else "blocks"
     if start is None:
         opened = _OPEN_FENCE.search(text)
         start = opened.start() if opened else 0
     thought = text[:start].strip()
     thought = re.sub(r"^(thought|reasoning)\s*:\s*", "", thought, flags=re.I)
-    return SolverAnswer(code=_without_main_guard(code) + "\n", thought=thought)
+    repairs: list[str] = []
+    if not _parses(code):
+        # The task list copied into the code as lines "1. Pick up block1.": prose, not code.
+        commented = "\n".join(
+            "# " + line.strip() if _NUMBERED.match(line) else line for line in code.split("\n")
+        )
+        if commented != code and _parses(commented):
+            code = commented
+            repairs.append("numbered task lines made comments")
+    unguarded = _without_main_guard(code)
+    if unguarded != code:
+        code = unguarded
+        repairs.append("__main__ guard replaced by its body")
+    return SolverAnswer(code=code + "\n", thought=thought, form=form, repairs=repairs)
