@@ -20,7 +20,7 @@ import pytest
 from busproc import Proc, free_port
 from chat_server import ChatServer
 from triplebus.runtime import BusConfig, Node, NodeConfig
-from triplebus.schemas import SceneObservation, SolveRequest, SolveResult, Status, topics
+from triplebus.schemas import ModelInfo, SceneObservation, SolveRequest, SolveResult, Status, topics
 
 NS = "swap"
 
@@ -199,3 +199,38 @@ def test_second_instance_with_another_model_then_drain_the_first(chat: ChatServe
             first.stop()
             if second is not None:
                 second.stop()
+
+
+def test_swap_to_a_model_service_by_its_name(chat: ChatServer) -> None:
+    """`triplebus swap solver --service llm-x`: the solver asks the service over the bus for
+    its endpoint and model (here a stand-in announcing the chat server) and uses them."""
+    port = free_port()
+    hub = f"tcp/127.0.0.1:{port}"
+    bus = BusConfig(listen=[hub], connect=[])
+    with Node(NodeConfig(role="cli", ns=NS, bus=bus, heartbeat_s=0)) as node:
+        service = Node(
+            NodeConfig(
+                role="llm", instance="llm-x", ns=NS, bus=BusConfig(connect=[hub]), heartbeat_s=0
+            )
+        )
+        service.serve(
+            lambda req: ModelInfo(
+                header=service.header(parent=req),
+                instance="llm-x",
+                model="served-model",
+                base_url=chat.url,
+                n_ctx=4096,
+            )
+        )
+        solver = _solver(hub, "solver-a", chat.url, "old-model")
+        try:
+            assert node.wait_for_peers("solver", 1, 30) == ["solver-a"]
+            swap = _cli(hub, "swap", "solver", "--service", "llm-x")
+            assert swap.returncode == 0, swap.stderr
+            assert "openai:old-model -> openai:served-model" in swap.stdout
+            assert "answered by served-model" in _ask(node, 1).code
+            nothing = _cli(hub, "swap", "solver")
+            assert nothing.returncode == 2 and "--service" in nothing.stderr
+        finally:
+            solver.stop()
+            service.close()

@@ -229,12 +229,19 @@ def _submit(args: argparse.Namespace) -> int:
 
 
 def _swap(args: argparse.Namespace) -> int:
+    if not args.model and not args.service:
+        print("swap needs --model (and --base-url), or --service", file=sys.stderr)
+        return 2
     model = ModelConfig(
-        backend=args.backend,
-        model=args.model,
+        backend="openai" if args.service else args.backend,
+        model=args.model or "",
         base_url=args.base_url or "",
         temperature=args.temperature,
         max_tokens=args.max_tokens,
+        # A model service is a llama.cpp server: constrained JSON in its form.
+        json_schema=bool(args.service) or args.json_schema,
+        json_format="json_object" if args.service else args.json_format,
+        service=args.service,
     )
     with client_node(args) as node:
         targets = [args.instance] if args.instance else node.wait_for_peers(args.role, 1, args.wait)
@@ -372,9 +379,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         "model, later ones use the new one; each instance acknowledges.",
     )
     p.add_argument("role", choices=LLM_ROLES)
-    p.add_argument("--model", required=True)
+    p.add_argument("--model", default="", help="the model's name at --base-url")
     p.add_argument("--backend", default="openai", choices=["openai", "rules", "replay"])
     p.add_argument("--base-url", default="")
+    p.add_argument(
+        "--service",
+        default="",
+        metavar="INSTANCE",
+        help="a `triplebus-llm` model service by its instance name (e.g. llm-0): each role asks "
+        "it for its endpoint and model, instead of --model and --base-url",
+    )
+    p.add_argument("--json-schema", action="store_true", help="ask for constrained JSON")
+    p.add_argument("--json-format", default="json_schema", choices=["json_schema", "json_object"])
     p.add_argument("--temperature", type=float, default=0.0)
     p.add_argument("--max-tokens", type=int, default=1024)
     p.add_argument("--instance", default="", help="only this instance (default: all)")
