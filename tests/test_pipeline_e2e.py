@@ -228,10 +228,28 @@ def test_solver_killed_mid_episode_is_replaced(tmp_path: Path, scripted_model: s
 def test_episode_on_the_perceived_scene(tmp_path: Path) -> None:
     procs = [ProcSpec(role=r) for r in (*ROLES, "perception")]
     dep = _deploy(tmp_path, "perc", {"supervisor": ["learn=false"]}, procs)
+    seen: list[tuple[str, bytes]] = []
+    lock = threading.Lock()
+
+    def on(key: str, payload: bytes, _t: int) -> None:
+        with lock:
+            seen.append((key, payload))
+
+    def heard_from(role: str) -> bool:
+        with lock:
+            return any(f"/status/{role}/" in key for key, _ in seen)
+
     with dep.controller() as node:
+        node.subscribe_raw(topics.everything("perc"), on)
         dep.start()
         try:
             dep.wait_ready(node)
+            # Probe: the subscription reaches every process that sends a frame or a request
+            # that could hold one once their heartbeats arrive through it.
+            deadline = time.monotonic() + 60
+            while not all(heard_from(r) for r in ("sim", "perception", "supervisor")):
+                assert time.monotonic() < deadline, "no heartbeat through the subscription"
+                time.sleep(0.05)
             reference = (
                 "pri.grab('red_block')\n"
                 "pos, quat = pri.get_obj_pose('blue_block')\n"
@@ -252,3 +270,8 @@ def test_episode_on_the_perceived_scene(tmp_path: Path) -> None:
     assert res.outcome == "success", (res.error, res.tasks, res.code)
     assert "perceive" in res.stage_latency_s  # the scene came from the camera, not ground truth
     assert res.tasks == ["stack red_block on blue_block"]
+    # The frame crossed the bus once: a sim worker's reply to perception's RenderRequest,
+    # never again inside the supervisor's PerceiveRequest.
+    with lock:
+        frames = [key for key, payload in seen if b'"type":"CameraFrame"' in payload]
+    assert len(frames) == 1 and "/rpc/sim/" in frames[0] and frames[0].endswith("/rep"), frames

@@ -373,8 +373,15 @@ class RenderRequest(Message, frozen=True, kw_only=True):
 
 
 class PerceiveRequest(Message, frozen=True, kw_only=True):
-    frame: CameraFrame
+    """Perceive a scene. Without `frame`, perception asks a sim worker itself for a frame of
+    `scene` freshly reset with `layout_seed` (a `RenderRequest` bounded by `render_timeout_s`),
+    so the frame crosses the bus once. A request carrying a `frame` (the older shape, and what
+    a caller with a frame of its own sends) is perceived as it is."""
+
+    frame: CameraFrame | None = None
     scene: str = "observable"
+    layout_seed: int | None = None
+    render_timeout_s: float = 30.0
 
 
 class SummarizeRequest(Message, frozen=True, kw_only=True):

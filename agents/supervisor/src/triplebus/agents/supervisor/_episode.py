@@ -16,10 +16,16 @@ import msgspec
 from triplebus.policy.api import builtin_api_defs
 from triplebus.policy.learned import check_learned_api, check_learned_demo
 from triplebus.policy.scoring import goal_from_state, state_error
-from triplebus.runtime import Bus, NodeConfig, RequestError, RequestTimeout, TriplebusError
+from triplebus.runtime import (
+    Bus,
+    NodeConfig,
+    RemoteError,
+    RequestError,
+    RequestTimeout,
+    TriplebusError,
+)
 from triplebus.schemas import (
     ApiDef,
-    CameraFrame,
     CritiqueRequest,
     CritiqueResult,
     EpisodeResult,
@@ -30,7 +36,6 @@ from triplebus.schemas import (
     LLMExchange,
     Message,
     PerceiveRequest,
-    RenderRequest,
     ResetRequest,
     RetrieveRequest,
     RetrieveResult,
@@ -96,7 +101,11 @@ METHODS: dict[str, Method] = {
 
 
 class StageTimeouts(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Seconds per request of each stage."""
+    """Seconds per request of each stage.
+
+    In perception mode the one request to perception waits `observe + perceive`: `observe`
+    bounds the render perception asks a sim worker for, `perceive` the perceiving.
+    """
 
     observe: float = 30.0
     perceive: float = 30.0
@@ -219,7 +228,9 @@ class Supervisor:
                 role, msg, timeout=min(timeout, left), instance=instance, failover=self.cfg.failover
             )
         except RequestError as exc:
-            outcome = "timeout" if isinstance(exc, RequestTimeout) else "error"
+            # A stage that timed out further on (perception waiting for its render) too.
+            late = isinstance(exc, RemoteError) and exc.error_kind == "RequestTimeout"
+            outcome = "timeout" if isinstance(exc, RequestTimeout) or late else "error"
             raise _Abort(outcome, f"{stage}: {exc}") from exc
         finally:
             ep.stages[stage] += time.monotonic() - t0
@@ -284,24 +295,22 @@ class Supervisor:
 
     def _observe(self, ep: _Episode) -> SceneObservation:
         """The scene as it is before the policy runs: a sim worker resets it (every execution
-        starts from a reset too), then either reports ground truth or renders it for
-        perception."""
+        starts from a reset too) and reports ground truth, or perception has a sim worker
+        reset and render it and perceives the frame (which so crosses the bus once, sim to
+        perception; the "perceive" stage holds both)."""
         sub, t = ep.sub, self.cfg.timeouts
         if sub.perception or self.cfg.perception:
-            frame = self._ask(
-                ep,
-                "observe",
-                "sim",
-                RenderRequest(header=self._h(ep), scene=sub.scene, layout_seed=sub.layout_seed),
-                t.observe,
-                CameraFrame,
-            )
             obs = self._ask(
                 ep,
                 "perceive",
                 "perception",
-                PerceiveRequest(header=self._h(ep), frame=frame, scene=sub.scene),
-                t.perceive,
+                PerceiveRequest(
+                    header=self._h(ep),
+                    scene=sub.scene,
+                    layout_seed=sub.layout_seed,
+                    render_timeout_s=min(t.observe, ep.left()),
+                ),
+                t.observe + t.perceive,
                 SceneObservation,
             )
         else:

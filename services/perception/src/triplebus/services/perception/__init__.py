@@ -3,7 +3,8 @@
 `perceive(rgb, depth, camera)` finds blocks and mugs with OpenCV (height map over the table,
 connected components, HSV colour, top-face shape, yaw modulo symmetry, world position) and
 returns a `Perception` that becomes a `SceneObservation(source="perception")`.
-`PerceptionHandler` serves `PerceiveRequest` on the bus; `main()` is `triplebus-perception`.
+`PerceptionHandler` serves `PerceiveRequest` on the bus (asking a sim worker for the frame
+when the request brings none); `main()` is `triplebus-perception`.
 """
 
 from triplebus.services.perception._classify import (
@@ -16,7 +17,7 @@ from triplebus.services.perception._classify import (
     wrap_angle,
 )
 from triplebus.services.perception._draw import annotate, project_points
-from triplebus.services.perception._errors import FrameError, PerceptionError
+from triplebus.services.perception._errors import FrameError, PerceptionError, RenderError
 from triplebus.services.perception._frames import (
     camera_frame,
     frame_arrays,
@@ -46,6 +47,7 @@ __all__ = [
     "PerceptionError",
     "PerceptionHandler",
     "PerceptionParams",
+    "RenderError",
     "ShapeFit",
     "SyntheticObject",
     "annotate",

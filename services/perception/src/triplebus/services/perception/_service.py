@@ -9,7 +9,8 @@ from collections.abc import Sequence
 
 import msgspec
 from triplebus.runtime import Bus, Node, NodeConfig, TriplebusError, load_config
-from triplebus.schemas import PerceiveRequest, SceneObservation
+from triplebus.schemas import CameraFrame, PerceiveRequest, RenderRequest, SceneObservation
+from triplebus.services.perception._errors import RenderError
 from triplebus.services.perception._frames import frame_arrays
 from triplebus.services.perception._perceive import PerceptionParams, perceive
 
@@ -34,36 +35,58 @@ class PerceptionHandler:
     """Turns a `PerceiveRequest` into a `SceneObservation(source="perception")`.
 
     Args:
-        bus: where reply headers come from (a `Node` or a `FakeBus`).
+        bus: where reply headers come from and sim workers are asked for frames (a `Node` or
+            a `FakeBus`).
         params: the pipeline's thresholds.
+        failover: other sim workers tried when the one asked for a frame dies or drains.
 
-    A structurally broken frame (wrong sizes, no depth, impossible camera) raises
-    `FrameError`, which the node turns into an `RpcError` reply; a frame that is merely
-    uninformative gives an empty, low-confidence observation with notes.
+    A request without a frame is rendered first: a `RenderRequest` for its scene and layout
+    seed to a sim worker (which resets to that scene), so the frame comes to where it is used
+    and crosses the bus once. A structurally broken frame (wrong sizes, no depth, impossible
+    camera) raises `FrameError`, which the node turns into an `RpcError` reply; a frame that
+    is merely uninformative gives an empty, low-confidence observation with notes.
     """
 
-    def __init__(self, bus: Bus, params: PerceptionParams | None = None) -> None:
+    def __init__(
+        self, bus: Bus, params: PerceptionParams | None = None, *, failover: int = 2
+    ) -> None:
         self.bus = bus
         self.params = params or PerceptionParams()
+        self.failover = failover
 
     def handle(self, req: PerceiveRequest) -> SceneObservation:
-        """Perceive one frame.
+        """Perceive the request's frame, or one rendered for it.
 
         Raises:
             FrameError: the frame cannot be decoded into images of its declared size.
+            RequestError: no sim worker rendered the frame (none alive, none in time, or its
+                error reply).
+            RenderError: the worker answered the render with something else.
         """
-        rgb, depth = frame_arrays(req.frame)
+        frame = req.frame if req.frame is not None else self._render(req)
+        rgb, depth = frame_arrays(frame)
         result = perceive(
-            rgb, depth, req.frame.camera, req.scene, params=self.params,
-            frame_id=req.frame.frame_id,
+            rgb, depth, frame.camera, req.scene, params=self.params, frame_id=frame.frame_id,
         )  # fmt: skip
         return result.to_observation(self.bus.header(parent=req))
+
+    def _render(self, req: PerceiveRequest) -> CameraFrame:
+        ask = RenderRequest(
+            header=self.bus.header(parent=req), scene=req.scene, layout_seed=req.layout_seed
+        )
+        reply = self.bus.request(
+            "sim", ask, timeout=max(req.render_timeout_s, 0.1), failover=self.failover
+        )
+        if not isinstance(reply, CameraFrame):
+            raise RenderError(reply.header.sender, type(reply).__name__)
+        return reply
 
     __call__ = handle
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """`triplebus-perception --config FILE.toml [--set a.b=value ...]`: serve PerceiveRequest."""
+    """`triplebus-perception --config FILE.toml [--set a.b=value ...]`: serve PerceiveRequest
+    (frames it is not given are rendered by a sim worker on the same bus)."""
     parser = argparse.ArgumentParser(prog="triplebus-perception", description=main.__doc__)
     parser.add_argument("--config", help="TOML file with [node] and optional [params]")
     parser.add_argument("--set", action="append", default=[], metavar="A.B=VALUE",
