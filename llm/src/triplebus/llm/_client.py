@@ -246,7 +246,9 @@ class LLMClient:
         # the record as a failed exchange). A second cut-off reaches the role.
         bigger = {**(params or {}), "max_tokens": 2 * budget}
         reply = self.complete(fit(max_tokens=2 * budget, params=bigger), prompt_version=label)
-        return msgspec.structs.replace(reply, latency_s=time.monotonic() - t0)
+        return msgspec.structs.replace(
+            reply, latency_s=time.monotonic() - t0, calls=reply.calls + 1
+        )
 
     def swap(self, cfg: ModelConfig) -> ModelConfig:
         """Switch to a backend for `cfg`; return the previous config.

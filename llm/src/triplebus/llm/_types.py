@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import msgspec
-from triplebus.schemas import ChatMessage, Message
+from triplebus.schemas import ChatMessage, LLMUsage, Message
 
 __all__ = ["LLMBackend", "LLMCall", "LLMReply"]
 
@@ -27,7 +27,14 @@ class LLMCall(msgspec.Struct, frozen=True, kw_only=True):
 
 
 class LLMReply(msgspec.Struct, frozen=True, kw_only=True):
-    """A backend's answer: the text the role parses, and who produced it."""
+    """A backend's answer: the text the role parses, and who produced it.
+
+    `latency_s` of a reply from `LLMClient` is the call's wall time as the client measured it
+    (the same figure its `LLMExchange` records), whatever the backend put there. `calls` is
+    the number of model calls behind it: 2 when `LLMClient.ask` asked again after a cut-off
+    answer (`latency_s` then covers both; the tokens are the second call's, a failed call
+    reports none).
+    """
 
     text: str
     model: str
@@ -35,6 +42,16 @@ class LLMReply(msgspec.Struct, frozen=True, kw_only=True):
     latency_s: float = 0.0
     prompt_tokens: int = 0
     completion_tokens: int = 0
+    calls: int = 1
+
+    def usage(self) -> LLMUsage:
+        """This reply's calls as an `LLMUsage` (role results carry the sum of their calls')."""
+        return LLMUsage(
+            calls=self.calls,
+            latency_s=self.latency_s,
+            prompt_tokens=self.prompt_tokens,
+            completion_tokens=self.completion_tokens,
+        )
 
 
 class LLMBackend(Protocol):

@@ -28,6 +28,7 @@ __all__ = [
     "Goal",
     "Header",
     "LLMExchange",
+    "LLMUsage",
     "LibraryAppend",
     "LibraryUpdate",
     "LibraryVersion",
@@ -192,6 +193,28 @@ class ModelConfig(msgspec.Struct, frozen=True, kw_only=True):
     stop: list[str] = []
 
 
+class LLMUsage(msgspec.Struct, frozen=True, kw_only=True):
+    """What model calls cost: how many, their wall time (as the role's LLM client measured it
+    around each call) and the tokens in and out the backend reported (0 when it reports none).
+
+    A role result carries the usage of the calls made for that request (the solver may call
+    its model more than once); `EpisodeResult.llm_usage` sums them per stage. `a + b` adds two.
+    """
+
+    calls: int = 0
+    latency_s: float = 0.0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+
+    def __add__(self, other: LLMUsage) -> LLMUsage:
+        return LLMUsage(
+            calls=self.calls + other.calls,
+            latency_s=self.latency_s + other.latency_s,
+            prompt_tokens=self.prompt_tokens + other.prompt_tokens,
+            completion_tokens=self.completion_tokens + other.completion_tokens,
+        )
+
+
 class CameraInfo(msgspec.Struct, frozen=True, kw_only=True):
     """Pinhole intrinsics and the camera-to-world transform (row-major 4x4)."""
 
@@ -240,10 +263,15 @@ class EpisodeResult(Message, frozen=True, kw_only=True):
     error: str = ""
     final_state: WorldState | None = None
     stage_latency_s: dict[str, float] = {}
+    # The model calls' time, summed over the role results of the episode (`llm_usage`); part
+    # of the stages' time above, which also holds the bus, the parsing and the queueing.
     llm_latency_s: float = 0.0
     library_version: int = 0
     learned: list[str] = []
     models: dict[str, str] = {}
+    # Model calls per stage ("simplify", "solve", "summarize", "verify"), from the role
+    # results; a stage whose role did not answer (timeout, error) is missing or undercounted.
+    llm_usage: dict[str, LLMUsage] = {}
 
 
 class SceneObservation(Message, frozen=True, kw_only=True):
@@ -281,6 +309,7 @@ class SimplifyResult(Message, frozen=True, kw_only=True):
     unresolved: list[str] = []
     cannot: str = ""
     model: str = ""
+    llm_usage: LLMUsage | None = None  # the model calls behind this answer
 
 
 class RetrieveRequest(Message, frozen=True, kw_only=True):
@@ -321,6 +350,7 @@ class SolveResult(Message, frozen=True, kw_only=True):
     thought: str = ""
     cannot: str = ""
     model: str = ""
+    llm_usage: LLMUsage | None = None  # every model call behind this answer (re-generations too)
 
 
 class ExecuteRequest(Message, frozen=True, kw_only=True):
@@ -398,6 +428,7 @@ class SkillProposal(Message, frozen=True, kw_only=True):
     demo: Demonstration | None = None
     reason: str = ""
     model: str = ""
+    llm_usage: LLMUsage | None = None
 
 
 class CritiqueRequest(Message, frozen=True, kw_only=True):
@@ -408,6 +439,7 @@ class CritiqueRequest(Message, frozen=True, kw_only=True):
 class CritiqueResult(Message, frozen=True, kw_only=True):
     accept: bool
     reason: str = ""
+    llm_usage: LLMUsage | None = None
 
 
 class SkillVerdict(Message, frozen=True, kw_only=True):

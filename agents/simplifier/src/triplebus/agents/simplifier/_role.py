@@ -36,6 +36,7 @@ class Simplifier:
             unresolved=answer.unresolved,
             cannot=answer.cannot,
             model=f"{reply.backend}:{reply.model}",
+            llm_usage=reply.usage(),
         )
 
 

@@ -11,7 +11,7 @@ from triplebus.policy.api import BUILTIN_API_NAMES, ENCAPSULATED_API_NAMES
 from triplebus.policy.check import check_code
 from triplebus.runtime import Bus, Handler, Node
 from triplebus.runtime.service import run_service
-from triplebus.schemas import SolveRequest, SolveResult
+from triplebus.schemas import LLMUsage, SolveRequest, SolveResult
 
 __all__ = ["Solver", "SolverConfig", "main"]
 
@@ -39,9 +39,11 @@ class Solver:
         api_names = (BUILTIN_API_NAMES - ENCAPSULATED_API_NAMES) | {a.name for a in req.apis}
         current = req
         version = req.prompt_version or self.prompt_version  # a method may pick its prompt
+        usage = LLMUsage()
         for attempt in range(self.check_attempts):
             try:
                 reply = self.client.ask(PROMPT, current, version=version)
+                usage += reply.usage()  # a refused generation's call counts too
                 answer = parse_answer(reply.text)
             except LLMMalformedResponse as unusable:
                 if attempt == self.check_attempts - 1:
@@ -70,6 +72,7 @@ class Solver:
             code=answer.code,
             thought=answer.thought,
             model=f"{reply.backend}:{reply.model}",
+            llm_usage=usage,
         )
 
 

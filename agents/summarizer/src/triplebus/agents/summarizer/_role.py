@@ -42,7 +42,10 @@ class Summarizer:
                 reply = self.client.ask(CRITIC_PROMPT, req, version=self.prompt_version)
                 verdict = parse_critic_answer(reply.text)
                 return CritiqueResult(
-                    header=self.bus.header(parent=req), accept=verdict.accept, reason=verdict.reason
+                    header=self.bus.header(parent=req),
+                    accept=verdict.accept,
+                    reason=verdict.reason,
+                    llm_usage=reply.usage(),
                 )
         raise TypeError(
             f"the summarizer answers SummarizeRequest or CritiqueRequest, not {type(req).__name__}"
@@ -57,6 +60,7 @@ class Summarizer:
             demo=answer.demo,
             reason=answer.reason,
             model=f"{reply.backend}:{reply.model}",
+            llm_usage=reply.usage(),
         )
 
 

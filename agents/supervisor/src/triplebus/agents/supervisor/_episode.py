@@ -7,7 +7,6 @@ outcome instead of an exception.
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from collections import defaultdict
 from typing import Any, Literal, TypeVar
@@ -33,7 +32,7 @@ from triplebus.schemas import (
     ExecuteResult,
     LibraryAppend,
     LibraryUpdate,
-    LLMExchange,
+    LLMUsage,
     Message,
     PerceiveRequest,
     ResetRequest,
@@ -175,6 +174,7 @@ class _Episode:
         self.id = episode_id
         self.start = time.monotonic()
         self.stages: dict[str, float] = defaultdict(float)
+        self.llm: dict[str, LLMUsage] = {}  # model calls per stage, from the role results
         self.last: Message = sub
         self.models: dict[str, str] = {}
         self.tasks: list[str] = []
@@ -195,17 +195,9 @@ class Supervisor:
 
     def __init__(self, bus: Bus, cfg: SupervisorConfig) -> None:
         self.bus, self.cfg = bus, cfg
-        self._llm_lock = threading.Lock()
-        self._llm_latency: dict[str, float] = defaultdict(float)
         self._builtin = [a.name for a in builtin_api_defs(include_encapsulated=False)]
-        bus.subscribe(topics.Topic(f"triplebus/{bus.ns}/llm/**", LLMExchange), self._on_llm)
 
     # --- bookkeeping ---------------------------------------------------------------------
-
-    def _on_llm(self, ex: LLMExchange) -> None:
-        if ex.header.episode_id:
-            with self._llm_lock:
-                self._llm_latency[ex.header.episode_id] += ex.latency_s
 
     def _ask(
         self,
@@ -218,7 +210,8 @@ class Supervisor:
         instance: str | None = None,
     ) -> R:
         """One stage request, timed, bounded by the episode's remaining time; a reply of
-        another type than `expect` ends the episode as an error (it is still reported)."""
+        another type than `expect` ends the episode as an error (it is still reported). The
+        model calls a role result reports are added to the stage's `ep.llm`."""
         left = ep.left()
         if left <= 0:
             raise _Abort("timeout", f"episode exceeded {ep.sub.timeout_s} s before {stage}")
@@ -241,6 +234,9 @@ class Supervisor:
                 f"{stage}: {role} answered {type(reply).__name__} to {type(msg).__name__}; "
                 f"expected {expect.__name__} (a {role} of another version?)",
             )
+        usage = _llm_usage(reply)
+        if usage is not None:
+            ep.llm[stage] = ep.llm.get(stage, LLMUsage()) + usage
         return reply
 
     def _h(self, ep: _Episode) -> Any:
@@ -267,8 +263,6 @@ class Supervisor:
         except TriplebusError as exc:  # a typed failure anywhere ends the episode, not the process
             outcome, error = "error", f"{type(exc).__name__}: {exc}"
         ep.stages["total"] = time.monotonic() - ep.start
-        with self._llm_lock:
-            llm = self._llm_latency.pop(ep.id, 0.0)
         exe = ep.exe
         result = EpisodeResult(
             header=self._h(ep),
@@ -285,10 +279,11 @@ class Supervisor:
             error=error,
             final_state=exe.final_state if exe else None,
             stage_latency_s=dict(ep.stages),
-            llm_latency_s=llm,
+            llm_latency_s=sum(u.latency_s for u in ep.llm.values()),
             library_version=ep.library_version,
             learned=ep.learned,
             models=ep.models,
+            llm_usage=ep.llm,
         )
         self.bus.publish(topics.episode_result(self.bus.ns), result)
         return result
@@ -543,6 +538,15 @@ class Supervisor:
             reasons.append(f"re-execution lands {err:.3f} from the original final state")
             return False
         return True
+
+
+def _llm_usage(reply: Message) -> LLMUsage | None:
+    """The model calls behind a role result (None for replies of services, or of a role of a
+    version that did not report them)."""
+    match reply:
+        case SimplifyResult() | SolveResult() | SkillProposal() | CritiqueResult():
+            return reply.llm_usage
+    return None
 
 
 def _moved(exe: ExecuteResult) -> bool:
