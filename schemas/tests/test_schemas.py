@@ -73,12 +73,9 @@ def test_messages_are_frozen() -> None:
 def test_topic_builders_stay_under_namespace_and_map_back_to_types() -> None:
     ns = "lab"
     built = [
-        topics.submit(ns),
         topics.episode_result(ns),
         topics.rpc_request(ns, "solver", "s1"),
         topics.rpc_reply(ns, "solver", "s1"),
-        topics.scene(ns, "sim1"),
-        topics.camera(ns, "sim1"),
         topics.llm(ns, "solver", "s1"),
         topics.control(ns, "solver"),
         topics.control_ack(ns, "solver", "s1"),
@@ -97,7 +94,7 @@ def test_topic_builders_stay_under_namespace_and_map_back_to_types() -> None:
 @pytest.mark.parametrize("bad", ["", "a/b", "*", "**", "x$y", "q?"])
 def test_topic_builders_refuse_bad_chunks(bad: str) -> None:
     with pytest.raises(ValueError, match="invalid key chunk"):
-        topics.scene(bad, "sim1")
+        topics.episode_result(bad)
     with pytest.raises(ValueError, match="invalid key chunk"):
         topics.rpc_request("lab", "sim", bad)
 
@@ -108,4 +105,4 @@ def test_unknown_role_and_key_are_refused() -> None:
     with pytest.raises(ValueError, match="no triplebus topic"):
         topics.type_for_key("triplebus/lab/nowhere")
     with pytest.raises(ValueError, match="not a triplebus key"):
-        topics.type_for_key("other/lab/task/submit")
+        topics.type_for_key("other/lab/episode/result")

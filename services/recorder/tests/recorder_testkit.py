@@ -167,7 +167,7 @@ def episode_messages(ns: str = NS) -> list[tuple[str, Message]]:
         task_id="t1",
         instruction="put the red block on the blue one",
     )
-    out.append((topics.submit(ns).key, sub))
+    out.append((topics.rpc_request(ns, "supervisor", "sup-1").key, sub))
     sreq = SimplifyRequest(header=sup.header(sub), instruction=sub.instruction, scene=scene)
     rpc(
         "simplifier",
@@ -207,13 +207,14 @@ def episode_messages(ns: str = NS) -> list[tuple[str, Message]]:
         )
         rpc("sim", e, res)
     frame = CameraFrame(
-        header=sim.header(sub),
+        header=Sender("sim-2", clock).header(sub),
         frame_id="f1",
         stamp_ns=clock[0],
         camera=CameraInfo(width=4, height=2, fx=1, fy=1, cx=2, cy=1, world_from_camera=[0.0] * 16),
         rgb=bytes(range(24)),
     )
-    out.append((topics.camera(ns, "sim-1").key, frame))
+    # The render perception asked of another worker: a reply, the only way a frame travels.
+    out.append((topics.rpc_reply(ns, "sim", "sim-2").key, frame))
     out.append(
         (
             topics.episode_result(ns).key,

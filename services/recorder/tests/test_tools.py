@@ -116,13 +116,15 @@ def test_replay_republishes_bytes_on_a_live_bus(tmp_path: Path, hub: Node, hub_p
         "--wait-for",
         "cli",
         "--exclude",
-        "camera/**",
+        "rpc/sim/sim-2/**",
         "--connect",
         f"tcp/127.0.0.1:{hub_port}",
     )
     assert out.returncode == 0, out.stdout + out.stderr
     wait_until(lambda: len(got) >= 16, 20, "16 replayed messages")
-    expect = [(m.topic, m.data) for m in select([path], PlaybackOptions(exclude=["camera/**"]))]
+    expect = [
+        (m.topic, m.data) for m in select([path], PlaybackOptions(exclude=["rpc/sim/sim-2/**"]))
+    ]
     assert got == expect
 
 

@@ -242,7 +242,7 @@ class TaskSubmission(Message, frozen=True, kw_only=True):
     method: str = "triple-s"
     perception: bool = False
     learn: bool = True
-    suite: str = ""
+    suite: str = ""  # unused: nothing sets or reads it (kept so every submission decodes)
     timeout_s: float = 120.0
     layout_seed: int | None = None
 
@@ -387,7 +387,8 @@ class ResetRequest(Message, frozen=True, kw_only=True):
 
 
 class ObserveRequest(Message, frozen=True, kw_only=True):
-    """Ask the sim for its ground-truth scene observation."""
+    """Ask the sim for its ground-truth scene observation, without a reset. No episode sends
+    it (an episode observes with `ResetRequest`, which resets first); tools may."""
 
     scene: str = "observable"
 

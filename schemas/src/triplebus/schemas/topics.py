@@ -2,12 +2,10 @@
 
 Layout (all under ``triplebus/<ns>/``)::
 
-    task/submit                       TaskSubmission          user -> supervisor
     episode/result                    EpisodeResult           supervisor -> anyone
     rpc/<role>/<instance>/req         request union of role   requester -> one instance
+                                                              (TaskSubmission: user -> supervisor)
     rpc/<role>/<instance>/rep         reply union of role     instance -> requester
-    scene/<instance>                  SceneObservation        sim / perception
-    camera/<instance>                 CameraFrame             sim
     llm/<role>/<instance>             LLMExchange             every LLM call
     control/<role>                    RoleConfig | Drain      `triplebus swap`
     control/<role>/<instance>/ack     RoleConfigAck
@@ -17,7 +15,12 @@ Layout (all under ``triplebus/<ns>/``)::
     status/<role>/<instance>          Status
     alive/<role>/<instance>           (liveliness token, no payload)
 
-Requests and replies are correlated by ``header.msg_id`` / ``header.parent_id``.
+Requests and replies are correlated by ``header.msg_id`` / ``header.parent_id``. A task is
+submitted as a request to the supervisor; scene observations and camera frames travel only as
+replies (``SceneObservation`` from the sim or perception, ``CameraFrame`` from the sim to
+whoever asked for the render: perception, in an episode). The keys ``task/submit``,
+``scene/<instance>`` and ``camera/<instance>`` of earlier versions had no publisher and no
+subscriber, so no log holds them, and are gone.
 """
 
 from __future__ import annotations
@@ -33,7 +36,6 @@ __all__ = [
     "Topic",
     "alive",
     "alive_pattern",
-    "camera",
     "control",
     "control_ack",
     "episode_result",
@@ -45,11 +47,9 @@ __all__ = [
     "rpc_reply",
     "rpc_reply_pattern",
     "rpc_request",
-    "scene",
     "skill_verdict",
     "status",
     "status_pattern",
-    "submit",
     "type_for_key",
 ]
 
@@ -105,10 +105,6 @@ def _k(ns: str, *parts: str) -> str:
     return "/".join((PREFIX, ns, *parts))
 
 
-def submit(ns: str) -> Topic:
-    return Topic(_k(ns, "task", "submit"), m.TaskSubmission)
-
-
 def episode_result(ns: str) -> Topic:
     return Topic(_k(ns, "episode", "result"), m.EpisodeResult)
 
@@ -133,14 +129,6 @@ def rpc_reply(ns: str, role: str, instance: str) -> Topic:
 def rpc_reply_pattern(ns: str, role: str) -> Topic:
     """Replies of every instance of `role` (what a requester subscribes to)."""
     return Topic(_k(ns, "rpc", role) + "/*/rep", _rpc(role)[1])
-
-
-def scene(ns: str, instance: str) -> Topic:
-    return Topic(_k(ns, "scene", instance), m.SceneObservation)
-
-
-def camera(ns: str, instance: str) -> Topic:
-    return Topic(_k(ns, "camera", instance), m.CameraFrame)
 
 
 def llm(ns: str, role: str, instance: str) -> Topic:
@@ -211,18 +199,12 @@ def type_for_key(key: str) -> Any:
     """
     _, rest = parse_key(key)
     match rest:
-        case ["task", "submit"]:
-            return m.TaskSubmission
         case ["episode", "result"]:
             return m.EpisodeResult
         case ["rpc", role, _, "req"] if role in RPC:
             return RPC[role][0]
         case ["rpc", role, _, "rep"] if role in RPC:
             return RPC[role][1]
-        case ["scene", _]:
-            return m.SceneObservation
-        case ["camera", _]:
-            return m.CameraFrame
         case ["llm", _, _]:
             return m.LLMExchange
         case ["control", _]:
