@@ -30,7 +30,8 @@ from triplebus.schemas import (
 
 H = Header(msg_id="test/1", sender="test", sent_ns=0, seq=1)
 
-# The six LDIP spots (docs/ARCHITECTURE.md, scenes): observable name, colour, shape alias, visual, partial name,
+# The six LDIP spots (docs/ARCHITECTURE.md, scenes): observable name, colour, shape alias,
+# visual, partial name,
 # mass, x, y, yaw in degrees.
 _BLOCKS = [
     ("red_block", "red", "square_block", "cube", "block1", 0.01, 0.53727, 0.22536, 26.1),

@@ -21,7 +21,7 @@ import statistics
 import sys
 import time
 from collections import Counter
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -156,7 +156,7 @@ def run_bench(
 def format_table(fig: dict[str, Any]) -> str:
     """The figures as a plain-text table, one column per variant."""
     vs = fig["variants"]
-    rows = [
+    rows: list[tuple[str, Callable[[dict[str, Any]], object]]] = [
         ("requests", lambda v: v["requests"]),
         ("parsed", lambda v: v["parsed"]),
         ("  one block", lambda v: v["forms"].get("block", 0)),
