@@ -140,3 +140,26 @@ def test_a_truncated_copy_of_the_real_model_is_refused(
         dst.truncate(dst.tell() - 4096)
     with pytest.raises(ModelFileInvalid, match="truncated"):
         read_gguf(cut)
+
+
+def test_the_engine_prompt_cache_counts_what_its_entries_hold(smollm2: tuple[str, str]) -> None:
+    """Each cache entry keeps a logits copy the engine's own accounting leaves out (the
+    engine grew to 18.9 GB with a 2 GiB cache): with the patch the engine runs under, a cache
+    of 1 MB keeps one entry of 600 kB, not all three."""
+    from triplebus.services.llm._engine import CACHE_ACCOUNTING
+
+    python, _ = smollm2
+    probe = CACHE_ACCOUNTING + (
+        "import numpy as np\n"
+        "from llama_cpp.llama import LlamaState\n"
+        "from llama_cpp.llama_cache import LlamaRAMCache\n"
+        "cache = LlamaRAMCache(capacity_bytes=1 << 20)\n"
+        "for i in range(3):\n"
+        "    scores = np.zeros((150, 1000), dtype=np.single)  # 600 kB\n"
+        "    ids = np.array([i, 1, 2], dtype=np.intc)\n"
+        "    cache[[i, 1, 2]] = LlamaState(ids, scores, 3, b'x' * 1000, 1000, 0)\n"
+        "print(len(cache.cache_state), cache.cache_size)\n"
+    )
+    out = subprocess.run([python, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1", str(1000 + 600_000 + 12)]

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from triplebus.services.llm._errors import EngineExited, EngineNotInstalled, EngineNotReady
 
-__all__ = ["ENGINE_MODULES", "Engine", "check_engine"]
+__all__ = ["CACHE_ACCOUNTING", "ENGINE_MODULES", "LAUNCH", "Engine", "check_engine"]
 
 log = logging.getLogger("triplebus.llm.engine")
 
@@ -99,6 +99,31 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
+CACHE_ACCOUNTING = """\
+import llama_cpp.llama_cache as _cache
+_cache.LlamaRAMCache.cache_size = property(
+    lambda self: sum(
+        s.llama_state_size + s.scores.nbytes + s.input_ids.nbytes
+        for s in self.cache_state.values()
+    )
+)
+"""
+"""The engine's RAM prompt cache counts only each entry's KV state, but every entry also keeps
+a copy of the logits buffer (n_batch x n_vocab float32: 311 MB with Qwen2.5's 151,936-token
+vocabulary, against a 72 MB state for a 2,500-token prompt). A 2 GiB cache so grew to 18.9 GB
+and the kernel killed the engine. This patch, applied in the engine before it starts, counts
+what an entry holds, so `prompt_cache_mb` bounds the memory the cache really takes."""
+
+LAUNCH = (
+    CACHE_ACCOUNTING
+    + """\
+import runpy
+runpy.run_module("llama_cpp.server", run_name="__main__", alter_sys=True)
+"""
+)
+"""`python -c LAUNCH <server args>`: `python -m llama_cpp.server` with the cache patched."""
+
+
 class Engine:
     """One running `llama_cpp.server` child; `stop()` (or leaving the `with`) ends it.
 
@@ -133,7 +158,7 @@ class Engine:
         self._tail: collections.deque[str] = collections.deque(maxlen=40)
         self._exited = threading.Event()
         args = [
-            python, "-m", "llama_cpp.server", "--model", str(model), "--model_alias", alias,
+            python, "-c", LAUNCH, "--model", str(model), "--model_alias", alias,
             "--host", host, "--port", str(self.port), "--n_ctx", str(n_ctx),
             "--n_threads", str(n_threads),
         ]  # fmt: skip
