@@ -7,8 +7,9 @@
                                           legitimate traffic on the stdin line "traffic"
     python acl_proc.py watch NODE_JSON    print forged results on the keys `submit` waits on
     python acl_proc.py act NODE_JSON      the actor of one identity: subscriptions first
-                                          (printing the first sample of each), then on the
-                                          stdin line "act" every action of the matrix
+                                          (printing the first sample of each key family),
+                                          "mark" forgets them, "act" reports them and does
+                                          every action of the matrix
     python acl_proc.py impostor NODE_JSON answer every sim request at once, three ways, none
                                           of them as the instance asked (tests of reply
                                           binding, tests/test_forged_replies.py)
@@ -212,31 +213,44 @@ def _request(node: Node, role: str) -> Message:
 
 def act(cfg: NodeConfig, lines: Any) -> None:
     """Subscriptions, each in a session of its own (a session hands a sample to every
-    subscriber of its own that matches, so one allowed subscription would feed the others),
-    then on "act" every action, then wait for EOF."""
+    subscriber of its own that matches, so one allowed subscription would feed the others);
+    on "mark" forget what they received (a publisher's first puts pass before the router has
+    told it who subscribes: what counts is what arrives later); on "act" report the key
+    families each received since the mark (`rpc`, `llm`, `status`, ...), do every action,
+    then wait for EOF."""
     import zenoh
 
     ns = cfg.ns
-    counts = {"rpc": 0, "llm": 0, "all": 0}
+    families: dict[str, set[str]] = {"rpc": set(), "llm": set(), "all": set()}
+    lock = threading.Lock()
     sessions = []
     for name, key in (("rpc", f"triplebus/{ns}/rpc/**"), ("llm", f"triplebus/{ns}/llm/**"),
                       ("all", f"triplebus/{ns}/**")):  # fmt: skip
 
-        def on_sample(_s: Any, name: str = name) -> None:
-            counts[name] += 1
-            if counts[name] == 1:
-                out(got=name)
+        def on_sample(sample: Any, name: str = name) -> None:
+            family = str(sample.key_expr).split("/")[2]
+            with lock:
+                new = family not in families[name]
+                families[name].add(family)
+            if new:
+                out(got=name, family=family)
 
         s = zenoh.open(zenoh_config(cfg.bus))
         s.declare_subscriber(key, on_sample)
         sessions.append(s)
     out(ready="act")
     for line in lines:
-        if line.strip() == "act":
+        if line.strip() == "mark":
+            with lock:
+                for seen in families.values():
+                    seen.clear()
+            out(marked=True)
+        elif line.strip() == "act":
             break
     else:
         return
-    out(subs=dict(counts))
+    with lock:
+        out(subs={name: sorted(seen) for name, seen in families.items()})
     for s in sessions:
         s.close()
     node = Node(cfg)

@@ -73,6 +73,12 @@ ACTIONS: dict[str, tuple[Operation, str]] = {
     "drain": ("publish", f"triplebus/{NS}/control/solver"),
 }
 MISMATCH = "perception-cert+supervisor-password"
+# A subscription counts as allowed when it received, after the mark, traffic of all these
+# key families: for triplebus/**, requests and replies, LLM exchanges and heartbeats (these
+# two have no subscriber but the wide ones: they arrive only if each publisher is told of a
+# wide subscription, which its own grants must let the router tell it).
+SUB_KEY = {"rpc/**": "rpc", "llm/**": "llm", "triplebus/**": "all"}
+SUB_WANTS = {"rpc/**": {"rpc"}, "llm/**": {"llm"}, "triplebus/**": {"rpc", "llm", "status"}}
 
 
 def _ip(*args: str) -> None:
@@ -162,6 +168,13 @@ class Run:
     def has(self, name: str, **kv: Any) -> bool:
         return any(all(line.get(k) == v for k, v in kv.items()) for line in self.seen[name])
 
+    def families(self, actor: str, sub: str) -> set[str]:
+        """The key families an actor's subscription `sub` received since its mark."""
+        lines = self.seen[actor]
+        marks = [i for i, x in enumerate(lines) if "marked" in x]
+        since = lines[marks[-1] + 1 :] if marks else []
+        return {x["family"] for x in since if x.get("got") == sub and "family" in x}
+
     def send(self, name: str, line: str) -> None:
         stdin = self.procs[name].popen.stdin
         assert stdin is not None
@@ -195,7 +208,7 @@ def _observed(run: Run, row: str, action: str) -> bool:
         return run.has(f"probe-{what}", handled=run_type(what), sender=me)
     if verb == "sub":
         subs = next(line["subs"] for line in run.seen[f"act-{row}"] if "subs" in line)
-        return bool(subs[{"rpc/**": "rpc", "llm/**": "llm", "triplebus/**": "all"}[what]])
+        return SUB_WANTS[what] <= set(subs[SUB_KEY[what]])
     if verb == "token":
         return run.has("probe-supervisor", alive=what, instance=me)
     if action == "answer solver":
@@ -263,26 +276,35 @@ def measure(
         run.wait(
             "actors ready", lambda: all(run.has(f"act-{r.name}", ready="act") for r in rows), 60
         )
-        # Legitimate traffic (supervisor -> solver, the solver's LLM exchange, heartbeats)
-        # until every subscription the table allows has received some, then once more.
-        want_subs = [
-            (r, a) for r in rows for a in ACTIONS if a.startswith("sub") and expected(r, a)
-        ]
-        key = {"sub rpc/**": "rpc", "sub llm/**": "llm", "sub triplebus/**": "all"}
-        for i in range(21):
+        # Legitimate traffic (supervisor -> solver, the solver's LLM exchange, heartbeats):
+        # one round to declare every publisher, the mark, then rounds until every
+        # subscription the expectation allows has received its key families, and once more.
+        want_subs = [(r, a.split()[1]) for r in rows for a in ACTIONS
+                     if a.startswith("sub") and expected(r, a)]  # fmt: skip
+
+        def traffic() -> None:
             n = sum(1 for line in run.seen["probe-supervisor"] if "traffic" in line)
             run.send("probe-supervisor", "traffic")
             run.wait(
                 "the supervisor's request to the solver answered",
-                lambda n=n: (
+                lambda: (
                     sum(1 for x in run.seen["probe-supervisor"] if "traffic" in x) > n
                     or any("traffic_error" in x for x in run.seen["probe-supervisor"])
                 ),
                 30,
             )
             errors = [x for x in run.seen["probe-supervisor"] if "traffic_error" in x]
-            assert not errors, (errors, i, run.seen["probe-solver"])
-            done = all(run.has(f"act-{r.name}", got=key[a]) for r, a in want_subs)
+            assert not errors, (errors, run.seen["probe-solver"])
+
+        traffic()
+        for row in rows:
+            run.send(f"act-{row.name}", "mark")
+        run.wait("actors marked", lambda: all(run.has(f"act-{r.name}", marked=True)
+                                              for r in rows), 30)  # fmt: skip
+        for i in range(21):
+            traffic()
+            done = all(SUB_WANTS[k] <= run.families(f"act-{r.name}", SUB_KEY[k])
+                       for r, k in want_subs)  # fmt: skip
             if done or i == 20:
                 break
             time.sleep(0.1)

@@ -37,6 +37,7 @@ __all__ = [
     "common",
     "default_identities",
     "grants",
+    "matching",
     "markdown_table",
     "permits",
     "router_config",
@@ -185,6 +186,33 @@ def default_identities(operators: Iterable[str] = ("operator",)) -> dict[str, st
     return out
 
 
+def matching(kind: str) -> tuple[str, ...]:
+    """The subscriptions `kind` may be told of: its own publish keys, and every key some kind
+    may subscribe to that intersects one of them (the recorder's `**`, the supervisor's
+    `llm/**`, an operator's `status/**`, ...).
+
+    Zenoh lets a declaration through only when an allowed key expression *includes* it, and a
+    client publisher that has been told of no matching subscriber drops its puts: so a kind
+    that publishes heartbeats must be allowed to hear of `**`, or the recorder records none.
+    Telling a process that a subscription exists shows it a key expression, never a message.
+    """
+    import zenoh
+
+    own = grants(kind).publish
+    mine = [zenoh.KeyExpr(_full("*", rel)) for rel in own]
+    out = list(own)
+    for other in KINDS:
+        for rel in TABLE[other].subscribe:
+            ke = zenoh.KeyExpr(_full("*", rel))
+            if rel not in out and any(ke.intersects(m) for m in mine):
+                out.append(rel)
+    # Without the keys another one includes (with the recorder's `**`, that is all of them).
+    full = {rel: zenoh.KeyExpr(_full("*", rel)) for rel in out}
+    return tuple(
+        rel for rel in out if not any(o != rel and full[o].includes(full[rel]) for o in out)
+    )
+
+
 def _full(ns: str, rel: str) -> str:
     return f"triplebus/{ns}/{rel}"
 
@@ -247,9 +275,9 @@ def acl(identities: Mapping[str, str] | None = None, ns: str = "*") -> dict[str,
         ids = ["liveliness-watch", "liveliness-seen"]
         for suffix, messages, flow, keys in (
             ("publish", ["put"], "ingress", g.publish),
-            # A client publisher is told which subscribers match its key, and sends nothing
+            # A client publisher is told which subscribers match its keys, and sends nothing
             # once told there are none: without this, only its first few puts would pass.
-            ("matching", ["declare_subscriber"], "egress", g.publish),
+            ("matching", ["declare_subscriber"], "egress", matching(kind)),
             ("subscribe", ["declare_subscriber"], "ingress", g.subscribe),
             ("receive", ["put"], "egress", g.subscribe),
             ("token", ["liveliness_token"], "ingress", g.token),
