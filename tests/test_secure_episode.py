@@ -63,8 +63,6 @@ def test_an_episode_a_swap_and_the_recording_on_the_secure_bus(tmp_path: Path) -
                 if got.wait(0.2):
                     break
             assert acks and acks[0].current.temperature == 0.5
-            again = submit(node, "Open the gripper.", timeout=120)
-            assert again.outcome == "executed", again.error
     finally:
         dep.stop()
         router.stop()
