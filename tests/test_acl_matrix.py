@@ -394,7 +394,7 @@ def test_secure_router_enforces_the_access_table(hosts: Hosts, pki: Path) -> Non
     assert allowed["answer solver"] == {"solver"}
     assert allowed["forge reply to submit"] == allowed["forge episode/result"] == {"supervisor"}
     assert allowed["sub triplebus/**"] == allowed["sub rpc/**"] == {"recorder"}
-    assert allowed["sub llm/**"] == {"recorder", "supervisor"}
+    assert allowed["sub llm/**"] == {"recorder"}
     assert not any(matrix["mismatch"].values())
 
 

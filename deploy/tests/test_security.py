@@ -77,9 +77,8 @@ def test_the_issue_rules_hold_in_the_table() -> None:
         permits("recorder", "publish", f"triplebus/lab/{k}")
         for k in ("status/sim/s1", "rpc/sim/s1/rep", "rpc/sim/s1/req", "episode/result")
     )
-    # Prompts and programs: the roles that make them, the supervisor's accounting, the recorder.
-    assert _who("subscribe", "llm/**") == {"supervisor", "recorder"}
-    assert _who("subscribe", "llm/solver/s1") == {"supervisor", "recorder"}
+    # Prompts and programs (the LLM exchanges): only the recorder.
+    assert _who("subscribe", "llm/**") == _who("subscribe", "llm/solver/s1") == {"recorder"}
     assert not permits(None, "subscribe", "triplebus/lab/status/sim/s1")
 
 

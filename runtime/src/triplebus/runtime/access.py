@@ -83,7 +83,6 @@ TABLE: Final[Mapping[str, Grants]] = {
             "rpc/solver/*/rep",
             "rpc/summarizer/*/rep",
             "rpc/library/*/rep",
-            "llm/**",  # LLM time per episode, from the roles' exchanges
         ),
     ),
     "simplifier": Grants(
