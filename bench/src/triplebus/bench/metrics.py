@@ -17,7 +17,43 @@ from typing import Any
 import msgspec
 from triplebus.policy.scoring import SUCCESS_THRESHOLD, Aggregate, aggregate
 
-__all__ = ["Row", "Stat", "by_group", "mean_std", "summarize", "summary_table"]
+__all__ = [
+    "Learning",
+    "Row",
+    "Stat",
+    "Usage",
+    "by_group",
+    "mean_std",
+    "summarize",
+    "summary_table",
+]
+
+
+class Usage(msgspec.Struct, kw_only=True):
+    """Model calls of one stage of one episode: how many, their wall time and tokens in/out
+    (a copy of the episode result's `LLMUsage`, so `results.jsonl` keeps its own format)."""
+
+    calls: int = 0
+    latency_s: float = 0.0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+
+
+class Learning(msgspec.Struct, kw_only=True):
+    """What the Summary stage of one episode did, as the controller saw it on the bus.
+
+    `proposed` is the API the summarizer proposed ("" = no complete proposal; `reason` is
+    then its reason, or the summarizer's error). `verified` is the supervisor's verdict
+    (`SkillVerdict.accepted`; None when no verdict was published, i.e. nothing complete was
+    proposed), with its `checks` and `reasons`. Whether the library then appended it is the
+    row's `learned`.
+    """
+
+    proposed: str = ""
+    reason: str = ""
+    verified: bool | None = None
+    checks: dict[str, bool] = {}
+    reasons: list[str] = []
 
 
 class Row(msgspec.Struct, kw_only=True):
@@ -46,6 +82,14 @@ class Row(msgspec.Struct, kw_only=True):
     error: str = ""
     learned: list[str] = []
     library_version: int = 0
+    # Seconds per stage as the supervisor timed them (`EpisodeResult.stage_latency_s`:
+    # observe, simplify, retrieve, solve, execute, sim_policy, summarize, verify, learn, total).
+    stage_s: dict[str, float] = {}
+    # Model calls per stage (`EpisodeResult.llm_usage`): simplify, solve, summarize, verify.
+    llm: dict[str, Usage] = {}
+    models: dict[str, str] = {}  # role -> backend:model that answered
+    unresolved: list[str] = []  # what the simplifier could not map to the scene
+    learning: Learning | None = None  # None: the Summary stage did not run (or was not seen)
 
     def key(self) -> tuple[str, int, int, int]:
         """What identifies the episode for resuming: (method, run, epoch, task index)."""
