@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -16,42 +17,133 @@ from typing import Any
 __all__ = ["register_bench"]
 
 
+# `bench ldip` options -> BenchOptions fields, with their defaults. The parser's defaults are
+# None, so that what was given can be told from what was not (a resumed run takes the saved
+# options and refuses given ones that differ).
+_LDIP_DEFAULTS: dict[str, Any] = {
+    "runs": 1,
+    "workers": 2,
+    "backends": [],
+    "perception": False,
+    "limit": None,
+    "seed": None,
+    "per_level": None,
+    "methods": ["triple-s"],
+    "epochs": 0,
+    "library_mode": "append-delete",
+    "timeout": 180.0,
+    "metric": "l1",
+    "embedder": "minilm",
+    "sets": [],
+    "model_service": "",
+}
+
+
+def _given(args: argparse.Namespace) -> dict[str, Any]:
+    """The `BenchOptions` fields given on the command line."""
+    given: dict[str, Any] = {}
+    if args.file:
+        given["file"] = str(Path(args.file).resolve())
+    plain = ("runs", "workers", "perception", "limit", "seed", "per_level", "epochs",
+             "library_mode", "timeout", "metric", "embedder")  # fmt: skip
+    for name in plain:
+        if getattr(args, name) is not None:
+            given[name] = getattr(args, name)
+    if args.backend is not None:
+        given["backends"] = list(args.backend)
+    if args.set is not None:
+        given["sets"] = list(args.set)
+    if args.model_service is not None:
+        given["model_service"] = str(Path(args.model_service).resolve())
+    names = args.compare or args.method
+    if names is not None:
+        given["methods"] = [m.strip() for m in names.split(",") if m.strip()]
+    return given
+
+
+class _StopSignals:
+    """SIGINT/SIGTERM set a flag the run polls (no exception raised inside a wait); the
+    previous handlers come back on exit."""
+
+    def __init__(self) -> None:
+        self.signum = 0
+        self._old: dict[int, Any] = {}
+
+    def __call__(self, signum: int, _frame: object) -> None:
+        self.signum = signum  # only an attribute: safe in a signal handler
+
+    def __enter__(self) -> _StopSignals:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+    def is_set(self) -> bool:
+        return bool(self.signum)
+
+
 def _ldip(args: argparse.Namespace) -> int:
     from rich.console import Console
-    from triplebus.bench.runner import BenchOptions, run_bench
+    from triplebus.bench.runner import BenchInterrupted, BenchOptions, run_bench
 
     console = Console(stderr=True)
+    given = _given(args)
     if args.resume:
         out = Path(args.resume)
         saved = out / "options.json"
         if not saved.is_file():
             console.print(f"[red]--resume {out}: no options.json there (not a bench run dir)[/]")
             return 2
-        opts = BenchOptions.load(saved)
-        opts.out = str(out)
+        # The saved options, with what was given on top: the run refuses any that differ
+        # (but --workers).
+        opts = replace(BenchOptions.load(saved), **given, out=str(out))
     else:
         if not args.file:
             console.print("[red]give a task FILE.json (or --resume DIR)[/]")
             return 2
-        methods = [m.strip() for m in (args.compare or args.method).split(",") if m.strip()]
         stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-        opts = BenchOptions(
-            file=str(Path(args.file).resolve()),
-            out=args.out or f"runs/bench-ldip-{stamp}",
-            runs=args.runs,
-            workers=args.workers,
-            backends=args.backend or [],
-            perception=args.perception,
-            limit=args.limit,
-            seed=args.seed,
-            methods=methods,
-            epochs=args.epochs,
-            library_mode=args.library_mode,
-            timeout=args.timeout,
-            metric=args.metric,
-            embedder=args.embedder,
-        )
-    figures = run_bench(opts, console=console, progress=not args.no_progress)
+        fields = {**_LDIP_DEFAULTS, **given}
+        opts = BenchOptions(out=args.out or f"runs/bench-ldip-{stamp}", **fields)
+    with _StopSignals() as signals:
+        try:
+            figures = run_bench(
+                opts, console=console, progress=not args.no_progress, should_stop=signals.is_set
+            )
+        except BenchInterrupted as stop:
+            f = stop.figures
+            console.print(
+                f"[yellow]stopped: {f.get('episodes', 0)} of {f.get('planned_episodes', '?')} "
+                f"episodes saved in {opts.out} (episodes in flight are run again); continue "
+                f"with `triplebus bench ldip --resume {opts.out}`[/]"
+            )
+            import signal
+
+            return 128 + (signals.signum or signal.SIGINT)
+        except ValueError as exc:  # a bad option, or a resume with other options
+            from rich.markup import escape
+
+            console.print(f"[red]{escape(str(exc))}[/]", soft_wrap=True)
+            return 2
+        except RuntimeError as exc:  # processes that did not come up, or exited
+            from rich.markup import escape
+
+            hint = (
+                ""
+                if "--resume" in str(exc)
+                else f"\n(the finished episodes are saved; continue with "
+                f"`triplebus bench ldip --resume {escape(opts.out)}`)"
+            )
+            console.print(f"[red]{escape(str(exc))}[/]{hint}", soft_wrap=True)
+            return 1
     if args.json:
         print(json.dumps(_headline(figures)))
     else:
@@ -69,6 +161,13 @@ def _headline(figures: dict[str, Any]) -> dict[str, Any]:
         "episodes",
         "methods",
         "reground_fidelity",
+        "subset",
+        "planned_episodes",
+        "complete",
+        "interrupted",
+        "sessions",
+        "costs",
+        "learning_gaps",
         "wall_time_s",
         "reground_wall_s",
         "deployment_wall_s",
@@ -87,7 +186,10 @@ def _print_table(figures: dict[str, Any], console: Any) -> None:
     table = Table(title=f"LDIP bench — {Path(str(figures.get('file', ''))).name}")
     for col in ("method", "tasks", "SR", "Err", "ESR", "SR (published)"):
         table.add_column(col, justify="right")
-    for name, m in figures.get("methods", {}).items():
+    methods = figures.get("methods", {})
+    asked = [m for m in figures.get("options", {}).get("methods", []) if m in methods]
+    for name in [*asked, *(m for m in methods if m not in asked)]:
+        m = methods[name]
         o, p = m["overall"], m["overall_published"]
         sd = f" ± {o['sr_std']:.1%}" if o["runs"] > 1 else ""
         table.add_row(
@@ -176,34 +278,65 @@ def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p = sub.add_parser(
         "ldip",
         help="an LDIP-format task file through the full pipeline (SR / Err / ESR)",
-        description="Run every task of an LDIP-format file through the full pipeline on the bus "
-        "(supervisor, simplifier, library, solver, summarizer, N sim workers, recorder), score "
-        "each final state against goals re-grounded by our simulator and the file's own goals, "
-        "and report SR, Err and ESR overall, per family and per complexity level.",
+        description="Run every task of an LDIP-format file (or a stratified subset) through the "
+        "full pipeline on the bus (supervisor, simplifier, library, solver, summarizer, N sim "
+        "workers, recorder), score each final state against goals re-grounded by our simulator "
+        "and the file's own goals, and report SR, Err and ESR overall, per family and per "
+        "complexity level, the cost of each stage, where episodes fail and what the library "
+        "learned. Every finished episode is saved at once: SIGINT/SIGTERM stop the run cleanly "
+        "and --resume DIR continues it.",
     )
     p.add_argument("file", nargs="?", help="LDIP-format JSON (read in place)")
-    p.add_argument("--runs", type=int, default=1, help="repeat the suite N times (mean ± std)")
+    p.add_argument("--runs", type=int, help="repeat the suite N times (mean ± std; default 1)")
     p.add_argument(
         "--workers",
         type=int,
-        default=2,
-        help="sim workers = supervisor concurrency = tasks submitted at once",
+        help="sim workers = supervisor concurrency = tasks submitted at once (default 2; the "
+        "one option a resumed run may change)",
     )
     p.add_argument(
         "--backend",
         action="append",
         metavar="[ROLE=]SPEC",
-        help="rules | replay:FILE.mcap | openai:MODEL@URL, for all LLM roles or ROLE=SPEC",
+        help="rules | replay:FILE.mcap | openai:MODEL@URL | service:INSTANCE (the model "
+        "service of --model-service), for all LLM roles or ROLE=SPEC (default rules)",
     )
     p.add_argument(
-        "--perception", action="store_true", help="perceived scene instead of ground truth"
+        "--model-service",
+        metavar="FILE.toml",
+        help="start this triplebus-llm config in every deployment (role llm; its overrides: "
+        "--set llm:PATH=VALUE) and name it with --backend service:INSTANCE",
     )
-    p.add_argument("--limit", type=int, default=None, help="only the first N tasks (after --seed)")
-    p.add_argument("--seed", type=int, default=None, help="shuffle the task order with this seed")
-    p.add_argument("--method", default="triple-s", help="pipeline configuration (see --compare)")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="[ROLE:]PATH=VALUE",
+        help="a config override of a role of every deployment (no ROLE: simplifier, solver "
+        "and summarizer), e.g. model.timeout_s=300, supervisor:timeouts.solve=600",
+    )
+    p.add_argument(
+        "--perception",
+        action="store_true",
+        default=None,
+        help="perceived scene instead of ground truth",
+    )
+    p.add_argument("--limit", type=int, help="only the first N tasks (after --seed)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        help="shuffle the task order with this seed; with --per-level: which tasks are taken",
+    )
+    p.add_argument(
+        "--per-level",
+        type=int,
+        metavar="N",
+        help="a stratified subset: N tasks from every complexity level of the file, chosen "
+        "by --seed (default 0), levels interleaved in the run order; the indices are saved "
+        "in options.json and the report",
+    )
+    p.add_argument("--method", help="pipeline configuration (see --compare; default triple-s)")
     p.add_argument(
         "--compare",
-        default="",
         metavar="M1,M2,...",
         help="several methods (triple-s, no-simplifier, no-summarizer, no-feedback, "
         "cfr, fltrnn, voyager), each in its own deployment",
@@ -211,36 +344,38 @@ def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument(
         "--epochs",
         type=int,
-        default=0,
-        help="K more passes over the suite with the library learned so far",
+        help="K more passes over the suite with the library learned so far (default 0)",
     )
     p.add_argument(
         "--library-mode",
         choices=["none", "append", "append-delete"],
-        default="append-delete",
         help="how the library changes (default append-delete)",
     )
-    p.add_argument("--timeout", type=float, default=180.0, help="seconds per episode")
+    p.add_argument("--timeout", type=float, help="seconds per episode (default 180)")
     p.add_argument(
         "--metric",
         choices=["l1", "l2"],
-        default="l1",
-        help="error norm (l1 = the published evaluation)",
+        help="error norm (default l1 = the published evaluation)",
     )
     p.add_argument(
         "--embedder",
         choices=["minilm", "hash"],
-        default="minilm",
-        help="library embedder (hash: offline smoke tests only)",
+        help="library embedder (default minilm; hash: offline smoke tests only)",
     )
-    p.add_argument("--out", default="", help="run directory (default runs/bench-ldip-<time>)")
+    p.add_argument(
+        "--out",
+        default="",
+        help="run directory (default runs/bench-ldip-<time>); one that holds a run with the "
+        "same options is continued",
+    )
     p.add_argument(
         "--resume",
         default="",
         metavar="DIR",
-        help="continue a run directory: finished tasks are not run again",
+        help="continue a run directory with its saved options: only missing episodes run; "
+        "other options than the saved ones are refused (except --workers)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true", help="no progress display")
     p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
     p.set_defaults(func=_ldip)
 
