@@ -22,6 +22,7 @@ from triplebus.llm import (
     OpenAIBackend,
     ReplayBackend,
 )
+from triplebus.llm.prompting import estimate_tokens
 from triplebus.schemas import (
     ChatMessage,
     CritiqueRequest,
@@ -318,3 +319,14 @@ def test_an_answer_cut_off_is_asked_again_with_twice_the_budget() -> None:
     with pytest.raises(LLMTruncated):
         LLMClient(tiny.cfg, factory=lambda c: tiny).ask(CRITIC_PROMPT, req)
     assert [c.params.get("max_tokens") for c in tiny.calls] == [None, 40]
+
+
+def test_no_room_for_a_longer_answer_leaves_the_cut_off_as_the_error() -> None:
+    # 120 tokens for the retry's answer would not fit a 300-token window with this prompt
+    req = CritiqueRequest(header=H, proposal=SkillProposal(header=H), original_code="pri.x()")
+    size = estimate_tokens(CRITIC_PROMPT.render(req))
+    backend = Terse(msgspec.structs.replace(model("m"), max_tokens=60, context_tokens=size + 100))
+    client = LLMClient(backend.cfg, factory=lambda c: backend)
+    with pytest.raises(LLMTruncated):
+        client.ask(CRITIC_PROMPT, req)
+    assert len(backend.calls) == 1  # nothing was sent that could not fit

@@ -242,10 +242,16 @@ class LLMClient:
             if isinstance(cut, ReplayedError) and not cut.recorded_error.startswith("LLMTruncated"):
                 raise
             budget = cut.max_tokens if isinstance(cut, LLMTruncated) else self.config.max_tokens
+            first = cut
         # Cut off at its budget: ask once more with twice the budget (the first attempt is on
-        # the record as a failed exchange). A second cut-off reaches the role.
+        # the record as a failed exchange), the request shrunk further if the window needs it.
+        # A second cut-off reaches the role.
         bigger = {**(params or {}), "max_tokens": 2 * budget}
-        reply = self.complete(fit(max_tokens=2 * budget, params=bigger), prompt_version=label)
+        try:
+            retry = fit(max_tokens=2 * budget, params=bigger)
+        except LLMConfigError:
+            raise first from None  # no room for a longer answer: the cut-off is the news
+        reply = self.complete(retry, prompt_version=label)
         return msgspec.structs.replace(
             reply, latency_s=time.monotonic() - t0, calls=reply.calls + 1
         )
