@@ -5,6 +5,8 @@ from __future__ import annotations
 import tomllib
 from pathlib import Path
 
+from packaging.requirements import Requirement
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -15,10 +17,7 @@ def distributions() -> dict[str, tuple[Path, set[str]]]:
         if ".venv" in pp.parts or not (pp.parent / "src").is_dir():
             continue
         project = tomllib.loads(pp.read_text())["project"]
-        deps = {
-            d.split("[")[0].split(">")[0].split("=")[0].strip()
-            for d in project.get("dependencies", [])
-        }
+        deps = {Requirement(d).name for d in project.get("dependencies", [])}
         out[project["name"]] = (pp.parent / "src", deps)
     return out
 

@@ -76,3 +76,13 @@ def test_answers_are_counted_by_form_repair_refusal_and_cut_off(
         assert out["variants"][0]["parsed"] == 2  # the three scripted answers, then "hello"
     finally:
         server.close()
+
+
+def test_a_missing_or_broken_log_is_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    for log in (tmp_path / "missing.mcap", tmp_path / "junk.mcap"):
+        rc = triplebus(["bench", "solver", str(log), "--backend", "openai:m@http://127.0.0.1:9/v1"])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.startswith("triplebus bench solver: cannot read solve requests")

@@ -179,3 +179,30 @@ def test_task_lines_copied_into_the_code_become_comments() -> None:
     assert a.repairs == ["numbered task lines made comments"] and a.form == "block"
     assert a.thought.startswith("The problem was")
     assert "correctly pick up" not in a.code
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "# First pri.grab('block1'), then open the gripper.",
+        '"""I would call pri.grab on block1."""',
+        "pri.grab",
+        "x = " + "-" * 3000 + "1",  # deep enough to make Python's parser give up
+    ],
+)
+def test_prose_or_degenerate_text_is_not_taken_for_a_program(text: str) -> None:
+    with pytest.raises(LLMMalformedResponse):
+        parse_answer(text)
+
+
+def test_blocks_are_only_merged_into_the_last_when_it_holds_them_line_for_line() -> None:
+    loop = "```python\nfor n in ('a', 'b'):\n    pri.a(n)\n```\n```python\npri.a('c')\n```"
+    assert parse_answer(loop).code == "for n in ('a', 'b'):\n    pri.a(n)\npri.a('c')\n"
+    two = (
+        "```python\npri.grab('x')\npri.gripper_ctrl('open')\n```\n"
+        "```python\npri.gripper_ctrl('open')\n```"
+    )
+    assert parse_answer(two).code.count("gripper_ctrl('open')") == 2
+    # untagged output beside the code, and an untagged tail after it, are not code
+    out = "```python\npri.grab('block1')\n```\nOutput:\n```\nblock1 grabbed\n```\n```\nDone"
+    assert parse_answer(out).code == "pri.grab('block1')\n"

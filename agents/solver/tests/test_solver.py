@@ -2,7 +2,15 @@ from __future__ import annotations
 
 import pytest
 from triplebus.agents.solver import Solver
-from triplebus.llm import LLMCall, LLMClient, LLMMalformedResponse, LLMReply
+from triplebus.llm import (
+    ExchangeRecord,
+    LLMCall,
+    LLMClient,
+    LLMMalformedResponse,
+    LLMReply,
+    LLMTruncated,
+    ReplayBackend,
+)
 from triplebus.runtime import FakeBus
 from triplebus.schemas import ModelConfig, SceneObservation, SolveRequest, SolveResult
 
@@ -63,10 +71,39 @@ def test_an_answer_the_parser_refuses_goes_back_to_the_model_with_the_reason() -
     )
     res = Solver(bus, client, check_attempts=2).handle(req)
     assert res.code.strip() == "pri.reset_robot()"
-    assert "could not be used" in backend.requests[1].feedback
-    assert "No python code found" in backend.requests[1].feedback
+    assert "could not be used (malformed solver answer" in backend.requests[1].feedback
+    assert "one ```python block" in backend.requests[1].feedback
     # with one attempt only, the refusal is the role's typed error
     with pytest.raises(LLMMalformedResponse):
         Solver(
             bus, LLMClient(ModelConfig(), factory=lambda c: ProseFirst()), check_attempts=1
         ).handle(req)  # type: ignore[arg-type,return-value]
+
+
+class CutOffFirst(TwoTries):
+    """Cut off twice (the answer and its retry) until told; then a short program."""
+
+    def complete(self, call: LLMCall) -> LLMReply:
+        assert isinstance(call.request, SolveRequest)
+        self.requests.append(call.request)
+        if not call.request.feedback:
+            raise LLMTruncated(model=self.model, max_tokens=10, got="```python\npri.gr")
+        return LLMReply(text="```python\npri.reset_robot()\n```", model=self.model, backend="x")
+
+
+def test_a_run_that_recovered_from_cut_off_answers_replays_from_its_log() -> None:
+    bus = FakeBus("solver")
+    records: list[ExchangeRecord] = []
+    live = LLMClient(ModelConfig(), on_exchange=records.append, factory=lambda c: CutOffFirst())  # type: ignore[arg-type,return-value]
+    req = SolveRequest(
+        header=bus.header(),
+        instruction="reset",
+        tasks=["reset the robot"],
+        scene=SceneObservation(header=bus.header(), scene="observable"),
+    )
+    first = Solver(bus, live, check_attempts=2).handle(req)
+    assert [r.error.split(":")[0] for r in records] == ["LLMTruncated", "LLMTruncated", ""]
+    log = [r.to_message(bus.header()) for r in records]
+    replay = LLMClient(ModelConfig(), factory=lambda c: ReplayBackend(log))
+    again = Solver(bus, replay, check_attempts=2).handle(req)
+    assert again.code == first.code == "pri.reset_robot()\n"

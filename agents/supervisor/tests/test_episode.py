@@ -118,6 +118,9 @@ def _pipeline(
     lib = net.node("library", "l1")
 
     def lib_handle(req: Message) -> Message:
+        if isinstance(req, RetrieveRequest):
+            assert req.queries, "the real library refuses a retrieval without queries"
+            seen.setdefault("retrieve", []).append(req)
         if isinstance(req, RetrieveRequest) and odd_library:  # another version's answer
             return LibraryUpdate(header=lib.header(parent=req), version=9)
         if isinstance(req, RetrieveRequest):
@@ -278,3 +281,23 @@ def test_unresolved_parts_reach_the_solver_typed_not_as_tasks() -> None:
         assert req.tasks == ["close the gripper"]
         assert req.unresolved == ["the purple thing"] and req.cannot == "no object is purple"
     assert res.tasks == ["close the gripper"] and res.unresolved == ["the purple thing"]
+
+
+def test_nothing_doable_still_retrieves_by_the_request_and_the_solver_reports_it() -> None:
+    class Impossible(Scripted):
+        def complete(self, call: LLMCall) -> LLMReply:
+            if call.role == "simplifier":
+                self.calls.append(call)
+                text = json.dumps({"tasks": [], "unresolved": [], "cannot": "no purple block"})
+                return LLMReply(text=text, model=self.model, backend=self.name)
+            return super().complete(call)
+
+    net, backend = FakeNetwork(), Impossible()
+    seen = _pipeline(net, backend)
+    res, _ = _submit(net, CFG)
+    assert [r.queries for r in seen["retrieve"]] == [["Close it."]]
+    solve = next(c.request for c in backend.calls if c.role == "solver")
+    assert (
+        isinstance(solve, SolveRequest) and solve.tasks == [] and solve.cannot == "no purple block"
+    )
+    assert res.outcome != "error", res.error

@@ -29,7 +29,6 @@ from triplebus.llm._errors import (
     LLMConfigError,
     LLMMalformedResponse,
     LLMTruncated,
-    ReplayedError,
 )
 from triplebus.llm._factory import make_backend
 from triplebus.llm._secrets import LLMSecrets
@@ -236,13 +235,9 @@ class LLMClient:
         t0 = time.monotonic()
         try:
             return self.complete(fit(max_tokens=budget, params=params), prompt_version=label)
-        except (LLMTruncated, ReplayedError) as cut:
-            # A replayed log repeats a recorded cut-off as a ReplayedError; the recorded retry
-            # follows it in the log.
-            if isinstance(cut, ReplayedError) and not cut.recorded_error.startswith("LLMTruncated"):
-                raise
-            budget = cut.max_tokens if isinstance(cut, LLMTruncated) else self.config.max_tokens
-            first = cut
+        except LLMTruncated as cut:
+            # (A replayed log repeats a recorded cut-off as one; the recorded retry follows.)
+            budget, first = cut.max_tokens or budget, cut
         # Cut off at its budget: ask once more with twice the budget (the first attempt is on
         # the record as a failed exchange), the request shrunk further if the window needs it.
         # A second cut-off reaches the role.
@@ -340,6 +335,11 @@ class LLMClient:
             params["json_schema"] = slot.cfg.json_schema
             if slot.cfg.json_schema and slot.cfg.json_format != "json_schema":
                 params["json_format"] = slot.cfg.json_format
+        # What shaped the call, when set: a replay of a fitted run needs the same window.
+        if slot.cfg.stop:
+            params["stop"] = list(slot.cfg.stop)
+        if slot.cfg.context_tokens:
+            params["context_tokens"] = slot.cfg.context_tokens
         params.update(call.params)
         self._on_exchange(
             ExchangeRecord(

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from triplebus.llm._errors import LLMConfigError, ReplayedError, ReplayMiss
+from triplebus.llm._errors import LLMConfigError, LLMTruncated, ReplayedError, ReplayMiss
 from triplebus.llm._types import LLMCall, LLMReply
 from triplebus.schemas import ChatMessage, LLMExchange
 
@@ -105,7 +105,9 @@ class ReplayBackend:
 
         Raises:
             ReplayMiss: no recorded exchange matches, or all matching ones were used.
-            ReplayedError: the matching recorded call had failed (unless `skip_errors`).
+            LLMTruncated: the matching recorded answer was cut off at its token budget.
+            ReplayedError: the matching recorded call had failed otherwise (unless
+                `skip_errors`).
         """
         t0 = time.monotonic()
         k = (call.role, _key(call.messages))
@@ -118,6 +120,13 @@ class ReplayBackend:
                 digest=prompt_digest(call.role, call.messages),
                 prompt_preview=_flat(call.messages)[:120],
                 detail=self._miss_detail(call, used_up=q is not None),
+            )
+        if ex.error.startswith("LLMTruncated"):
+            # A cut-off is replayed as one, so the role (and `LLMClient.ask`'s retry with a
+            # larger budget) takes the same path as in the recorded run.
+            budget = ex.params.get("max_tokens", 0)
+            raise LLMTruncated(
+                model=ex.model, max_tokens=budget if isinstance(budget, int) else 0, got=ex.response
             )
         if ex.error:
             raise ReplayedError(

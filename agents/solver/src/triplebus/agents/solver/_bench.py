@@ -18,6 +18,7 @@ their retries, and the tokens and time the answers took.
 from __future__ import annotations
 
 import statistics
+import struct
 import sys
 import time
 from collections import Counter
@@ -26,21 +27,37 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from triplebus.agents.solver.prompt import PROMPT, parse_answer
 from triplebus.llm import ExchangeRecord, LLMClient, LLMError, LLMMalformedResponse
 from triplebus.policy.api import BUILTIN_API_NAMES, ENCAPSULATED_API_NAMES
 from triplebus.policy.check import check_code
 from triplebus.schemas import ModelConfig, SolveRequest
+from triplebus.schemas.errors import TriplebusError
 
-__all__ = ["read_solve_requests", "run_bench"]
+__all__ = ["LogUnreadable", "read_solve_requests", "run_bench"]
 
 DEFAULT_STOP = ["```\n\n"]
 
 
-def read_solve_requests(path: str | Path) -> Iterator[SolveRequest]:
-    """The first-attempt `SolveRequest`s of an MCAP log, in recorded order, each once."""
-    from mcap.reader import make_reader
+class LogUnreadable(TriplebusError):
+    """The log given to `bench solver` is missing or not an MCAP file."""
 
+
+def read_solve_requests(path: str | Path) -> Iterator[SolveRequest]:
+    """The first-attempt `SolveRequest`s of an MCAP log, in recorded order, each once.
+
+    Raises:
+        LogUnreadable: no such file, or not MCAP.
+    """
+    try:
+        yield from _solve_requests(path)
+    except (OSError, ValueError, struct.error, McapError) as e:
+        raise LogUnreadable(f"cannot read solve requests from {path}: {e}") from e
+
+
+def _solve_requests(path: str | Path) -> Iterator[SolveRequest]:
     decode = msgspec.json.Decoder(SolveRequest)
     seen: set[str] = set()
     with open(path, "rb") as f:

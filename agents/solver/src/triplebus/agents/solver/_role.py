@@ -6,7 +6,13 @@ from collections.abc import Sequence
 
 import msgspec
 from triplebus.agents.solver.prompt import PROMPT, parse_answer
-from triplebus.llm import LLMClient, LLMMalformedResponse, LLMRole, LLMRoleConfig
+from triplebus.llm import (
+    LLMClient,
+    LLMMalformedResponse,
+    LLMRole,
+    LLMRoleConfig,
+    LLMTruncated,
+)
 from triplebus.policy.api import BUILTIN_API_NAMES, ENCAPSULATED_API_NAMES
 from triplebus.policy.check import check_code
 from triplebus.runtime import Bus, Handler, Node
@@ -48,12 +54,10 @@ class Solver:
             except LLMMalformedResponse as unusable:
                 if attempt == self.check_attempts - 1:
                     raise
-                # Say what was wrong with the answer, as with the check's refusals below.
+                # Say what was wrong with the answer, as with the check's refusals below, after
+                # whatever the supervisor's feedback already said.
                 current = msgspec.structs.replace(
-                    req,
-                    feedback=f"Your answer could not be used: {unusable.hint} Answer with at "
-                    "most a few sentences, then the whole program in one ```python block.",
-                    attempt=req.attempt,
+                    req, feedback=_joined(req.feedback, _to_model(unusable)), attempt=req.attempt
                 )
                 continue
             violations = check_code(answer.code, api_names=api_names)
@@ -74,6 +78,23 @@ class Solver:
             model=f"{reply.backend}:{reply.model}",
             llm_usage=usage,
         )
+
+
+def _to_model(unusable: LLMMalformedResponse) -> str:
+    """What was wrong with an answer, in words for the model (the errors' hints are for the
+    operator: "raise `max_tokens`")."""
+    if isinstance(unusable, LLMTruncated):
+        what = "it was too long and was cut off before the program ended"
+    else:
+        what = f"{unusable.summary}: expected {unusable.expected}"
+    return (
+        f"Your last answer could not be used ({what}). Answer with at most a few sentences, "
+        "then the whole program in one ```python block."
+    )
+
+
+def _joined(*parts: str) -> str:
+    return "\n".join(p for p in parts if p.strip())
 
 
 def _build(cfg: SolverConfig, node: Node) -> Handler:

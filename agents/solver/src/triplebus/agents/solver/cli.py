@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from triplebus.schemas import ModelConfig
@@ -46,12 +47,12 @@ def register_bench(bench_subparsers: Any) -> None:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from triplebus.agents.solver._bench import DEFAULT_STOP, format_table, run_bench
+    from triplebus.agents.solver._bench import DEFAULT_STOP, LogUnreadable, format_table, run_bench
 
     kind, _, rest = args.backend.partition(":")
     model, _, url = rest.partition("@")
     if kind != "openai" or not model or not url:
-        print(f"--backend {args.backend!r}: expected openai:MODEL@URL")
+        print(f"--backend {args.backend!r}: expected openai:MODEL@URL", file=sys.stderr)
         return 2
     cfg = ModelConfig(
         backend="openai",
@@ -61,13 +62,17 @@ def _cmd(args: argparse.Namespace) -> int:
         timeout_s=args.timeout,
         retries=0,
     )
-    fig = run_bench(
-        args.log,
-        cfg,
-        limit=args.limit,
-        stop=args.stop or DEFAULT_STOP,
-        context=args.context,
-        progress=not args.json,
-    )
+    try:
+        fig = run_bench(
+            args.log,
+            cfg,
+            limit=args.limit,
+            stop=args.stop or DEFAULT_STOP,
+            context=args.context,
+            progress=not args.json,
+        )
+    except LogUnreadable as e:
+        print(f"triplebus bench solver: {e}", file=sys.stderr)
+        return 2
     print(json.dumps(fig, indent=1) if args.json else format_table(fig))
     return 0

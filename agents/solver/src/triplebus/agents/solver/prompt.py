@@ -131,20 +131,42 @@ _MAIN_GUARD = re.compile(r"""^if\s+__name__\s*==\s*['"]__main__['"]\s*:\s*$""")
 _NUMBERED = re.compile(r"^\s*\d+[.)]\s+\S")  # "1. Pick up block1." copied from the prompt
 
 
-def _parses(code: str) -> bool:
+def _tree(code: str) -> ast.Module | None:
+    # A degenerate answer can make the parser itself give up (deep nesting, huge input).
     try:
-        ast.parse(code)
-    except SyntaxError:
-        return False
-    return True
+        return ast.parse(code)
+    except (SyntaxError, ValueError, RecursionError, MemoryError):
+        return None
+
+
+def _parses(code: str) -> bool:
+    return _tree(code) is not None
+
+
+def _calls_pri(code: str) -> bool:
+    """Whether `code` is Python that calls the robot (`pri.<api>(...)`) somewhere."""
+    tree = _tree(code)
+    return tree is not None and any(
+        isinstance(n, ast.Call)
+        and isinstance(n.func, ast.Attribute)
+        and isinstance(n.func.value, ast.Name)
+        and n.func.value.id == "pri"
+        for n in ast.walk(tree)
+    )
+
+
+def _holds(whole: str, part: str) -> bool:
+    """Whether `part`'s lines appear in `whole` as one run of whole lines."""
+    w = [line.rstrip() for line in whole.split("\n")]
+    p = [line.rstrip() for line in part.split("\n")]
+    return any(w[i : i + len(p)] == p for i in range(len(w) - len(p) + 1))
 
 
 def _without_main_guard(code: str) -> str:
     """`if __name__ == "__main__":` blocks, which small models add out of habit, replaced by
     their bodies: the sandbox runs the program as it stands, and refuses `__name__`."""
-    try:
-        tree = ast.parse(code)
-    except SyntaxError:
+    tree = _tree(code)
+    if tree is None:
         return code
     lines = code.split("\n")
     for node in reversed(tree.body):
@@ -164,11 +186,14 @@ def _code_blocks(text: str) -> tuple[list[re.Match[str]], str | None]:
     """The closed python (or untagged) blocks, and the body of a last block left unclosed."""
     closed = list(FENCE.finditer(text))
     tagged = [b for b in closed if b.group(1).lower() in _PY_TAGS]
-    blocks = tagged or [b for b in closed if b.group(1) == ""]
+    # Untagged blocks count only when none is tagged, and only those that are Python (an
+    # untagged block of program output next to the code is not code).
+    blocks = tagged or [b for b in closed if b.group(1) == "" and _parses(b.group(2))]
     tail_from = closed[-1].end() if closed else 0
     opened = _OPEN_FENCE.search(text, tail_from)
+    tags = _PY_TAGS if tagged else (*_PY_TAGS, "")
     unclosed = None
-    if opened and opened.group(1).lower() in (*_PY_TAGS, "") and "```" not in text[opened.end() :]:
+    if opened and opened.group(1).lower() in tags and "```" not in text[opened.end() :]:
         unclosed = text[opened.end() :]
     return blocks, unclosed
 
@@ -177,14 +202,15 @@ def parse_answer(text: str) -> SolverAnswer:
     """The program in a solver's answer, as models really write it.
 
     Taken, in this order:
-    - the fenced python blocks (tagged `python`/`py`/`python3`, or untagged when none is
-      tagged; other languages are ignored). Several blocks, as small models write one per
-      minimal task, are one program in their order, unless one of them already holds all
-      the others (a final complete version), which is then taken alone;
+    - the fenced python blocks (tagged `python`/`py`/`python3`, or untagged ones that are
+      Python when none is tagged; other languages are ignored). Several blocks, as small
+      models write one per minimal task, are one program in their order, unless the last one
+      holds all the others line for line (a final complete version), which is then taken
+      alone;
     - a last block whose closing fence is missing, when what follows the opening fence is
       complete Python (a stop sequence or a forgotten fence); cut off mid-statement, it is
       refused as truncated;
-    - an answer with no fence at all that is Python calling `pri`.
+    - an answer with no fence at all that is Python calling `pri.<api>(...)`.
     The reasoning is the text before the first block. An `if __name__ == "__main__":` guard
     is replaced by its body.
 
@@ -204,9 +230,9 @@ def parse_answer(text: str) -> SolverAnswer:
             )
         pieces.append(unclosed.strip())
     start = blocks[0].start() if blocks else None
-    if not pieces and "```" not in text and "pri." in text and _parses(text):
+    if not pieces and "```" not in text and _calls_pri(text):
         pieces, start = [text.strip()], 0
-    pieces = list(dict.fromkeys(p for p in pieces if p))  # a block repeated is said once
+    pieces = [p for p in pieces if p]
     if not pieces:
         raise LLMMalformedResponse(
             what="solver answer",
@@ -216,8 +242,9 @@ def parse_answer(text: str) -> SolverAnswer:
             if "```" not in text
             else "The code block is empty.",
         )
-    whole = [p for p in pieces if all(q in p for q in pieces)]
-    code = whole[0] if whole else "\n".join(pieces)
+    # A last block that holds every earlier one, line for line, is the complete version.
+    whole = len(pieces) > 1 and all(_holds(pieces[-1], q) for q in pieces[:-1])
+    code = pieces[-1] if whole else "\n".join(pieces)
     form: Literal["block", "blocks", "unclosed", "bare"]
     if start == 0 and not blocks and unclosed is None:
         form = "bare"

@@ -331,7 +331,9 @@ class Supervisor:
         return list(res.tasks)
 
     def _retrieve(self, ep: _Episode) -> tuple[list[Any], list[ApiDef]]:
-        req = RetrieveRequest(header=self._h(ep), queries=ep.tasks, k=self.cfg.k)
+        # A simplifier that found nothing doable gives no tasks: the request itself is the query.
+        queries = ep.tasks or [ep.sub.instruction]
+        req = RetrieveRequest(header=self._h(ep), queries=queries, k=self.cfg.k)
         res = self._ask(ep, "retrieve", "library", req, self.cfg.timeouts.retrieve, RetrieveResult)
         ep.library_version = res.library_version
         # (A library of an earlier version also listed the built-in APIs.)
