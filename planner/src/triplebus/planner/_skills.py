@@ -8,6 +8,7 @@ import ast
 import re
 from dataclasses import dataclass
 
+from triplebus.policy.parse import parse
 from triplebus.schemas import ApiDef
 
 __all__ = ["SKILLS", "Skill", "api_params", "direction_words", "find_api"]
@@ -149,7 +150,7 @@ def api_params(api: ApiDef) -> list[str]:
     """Parameter names of an API, from its source if it parses, else from its signature."""
     if api.source:
         try:
-            tree = ast.parse(api.source)
+            tree = parse(api.source)
         except SyntaxError:
             tree = None
         if tree is not None:

@@ -12,6 +12,7 @@ from triplebus.planner._scene import Obj, Scene
 from triplebus.planner._skills import SKILLS, api_params, find_api
 from triplebus.planner._solve import generate
 from triplebus.planner._tasks import Action, parse_instruction
+from triplebus.policy.parse import parse
 from triplebus.schemas import CritiqueRequest, SummarizeRequest
 
 __all__ = ["critique", "summarize"]
@@ -105,7 +106,7 @@ def critique(req: CritiqueRequest) -> dict[str, Any]:
     if api is None or demo is None:
         return {"accept": False, "reason": "the proposal has no API or no demonstration"}
     try:
-        tree = ast.parse(api.source)
+        tree = parse(api.source)
     except SyntaxError as e:
         return {"accept": False, "reason": f"the API source does not parse: {e.msg}"}
     funcs = [n for n in tree.body if isinstance(n, ast.FunctionDef)]
@@ -125,7 +126,7 @@ def critique(req: CritiqueRequest) -> dict[str, Any]:
     ):
         return {"accept": False, "reason": "the API does not call any `pri` API"}
     try:
-        original = ast.parse(req.original_code)
+        original = parse(req.original_code)
     except SyntaxError:
         original = None
     baked = sorted(_strings(fn) & set(_NAME.findall(req.original_code))) if original else []

@@ -38,6 +38,7 @@ from triplebus.policy.names import (
     SAFE_EXCEPTION_NAMES,
     strip_allowed_imports,
 )
+from triplebus.policy.parse import parse
 from triplebus.schemas.errors import TriplebusError
 
 __all__ = [
@@ -377,7 +378,7 @@ def check_code(
     if len(source) > _MAX_SOURCE_CHARS:
         return [Violation(1, 0, f"source longer than {_MAX_SOURCE_CHARS} characters")]
     try:
-        tree = ast.parse(source, filename=filename)
+        tree = parse(source, filename=filename)
     except SyntaxError as exc:
         return [Violation(exc.lineno or 1, (exc.offset or 1) - 1, f"syntax error: {exc.msg}")]
     except (ValueError, RecursionError, MemoryError) as exc:
@@ -410,7 +411,7 @@ def check_api_source(
     violations = check_code(source, api_names=names, robot=robot, filename=f"<api:{name}>")
     if violations:
         return violations
-    tree = ast.parse(source)
+    tree = parse(source)
     body = [
         s
         for s in tree.body

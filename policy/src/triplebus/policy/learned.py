@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from triplebus.policy import check
 from triplebus.policy.api import BUILTIN_API_NAMES, ENCAPSULATED_API_NAMES
 from triplebus.policy.names import SAFE_BUILTIN_NAMES
+from triplebus.policy.parse import parse
 
 __all__ = ["CallReport", "check_learned_api", "check_learned_demo", "used_apis"]
 
@@ -134,7 +135,7 @@ class _Visitor(ast.NodeVisitor):
 
 def _parse(source: str) -> tuple[ast.Module | None, list[str]]:
     try:
-        return ast.parse(source), []
+        return parse(source), []
     except SyntaxError as exc:
         return None, [f"line {exc.lineno}: syntax error: {exc.msg}"]
 

@@ -24,6 +24,7 @@ from triplebus.llm.prompting import (
     render_tasks,
     strip_fence,
 )
+from triplebus.policy.parse import parse
 from triplebus.schemas import Demonstration, SolveRequest
 
 __all__ = ["PROMPT", "SolverAnswer", "parse_answer"]
@@ -134,7 +135,7 @@ _NUMBERED = re.compile(r"^\s*\d+[.)]\s+\S")  # "1. Pick up block1." copied from 
 def _tree(code: str) -> ast.Module | None:
     # A degenerate answer can make the parser itself give up (deep nesting, huge input).
     try:
-        return ast.parse(code)
+        return parse(code)
     except (SyntaxError, ValueError, RecursionError, MemoryError):
         return None
 

@@ -44,6 +44,7 @@ from triplebus.policy.api import (
 )
 from triplebus.policy.check import check_code
 from triplebus.policy.learned import check_learned_api
+from triplebus.policy.parse import parse
 from triplebus.schemas import ApiDef, CameraInfo, ObjectObservation, WorldState
 from triplebus.services.sim._errors import SandboxError, UnknownSceneError
 from triplebus.services.sim._protocol import (
@@ -103,7 +104,7 @@ def _builtin_arity() -> dict[str, tuple[int, int, tuple[str, ...]]]:
 
 
 def _learned_arity(source: str, name: str) -> tuple[int, int, tuple[str, ...]] | None:
-    for node in ast.parse(source).body:
+    for node in parse(source).body:
         if isinstance(node, ast.FunctionDef) and node.name == name:
             a = node.args
             if a.vararg or a.kwarg or a.kwonlyargs or a.posonlyargs:
@@ -156,7 +157,7 @@ def preflight(
         if got is not None:
             arity[a.name] = got
     valid_names = scene.all_names()
-    for node in ast.walk(ast.parse(code)):
+    for node in ast.walk(parse(code)):
         if not (
             isinstance(node, ast.Call)
             and isinstance(node.func, ast.Attribute)
