@@ -187,8 +187,9 @@ def test_every_role_on_smollm2_hot_swapped_recorded_and_replayed(tmp_path: Path)
             dep2.stop()
     (mcap2,) = sorted((tmp_path / "replayed").glob("*.mcap"))
     replayed = _episode_traffic(mcap2)
-    # `params` is the replaying role's own config; a recorded failure is replayed as a
-    # ReplayedError that quotes it, so error texts and kinds are compared apart.
+    # `params` is the replaying role's own config; a recorded cut-off is replayed as a cut-off
+    # (LLMTruncated), any other recorded failure as a ReplayedError that quotes it, so error
+    # texts and kinds are compared apart.
     errors = {"error", "error_kind", "message"}
     ignore = DEFAULT_IGNORE | {"model", "models", "backend", "params"} | errors
     assert set(replayed) == set(live)
@@ -200,4 +201,5 @@ def test_every_role_on_smollm2_hot_swapped_recorded_and_replayed(tmp_path: Path)
             cmp = compare_payloads([a], [b], ignore=ignore | ({"response"} if failed else set()))
             assert cmp.equal, (key, i, cmp.differences[:5])
             if failed:
-                assert "ReplayedError" in b.error, (a, b)  # type: ignore[attr-defined]
+                kind = "LLMTruncated" if a.error.startswith("LLMTruncated") else "ReplayedError"  # type: ignore[attr-defined]
+                assert b.error.startswith(kind), (a, b)  # type: ignore[attr-defined]
