@@ -67,7 +67,6 @@ class LLMRole:
             ),
             prompt_version=cfg.prompt_version,
         )
-        self.prompt_version = cfg.prompt_version
         node.subscribe(topics.control(node.ns, role), self._on_control)
 
     def resolve(self, model: ModelConfig) -> ModelConfig:
@@ -116,11 +115,6 @@ class LLMRole:
             base_url=info.base_url,
             context_tokens=model.context_tokens or info.n_ctx,
         )
-
-    @property
-    def model_label(self) -> str:
-        cfg = self.client.config
-        return f"{cfg.backend}:{cfg.model}"
 
     def _publish_exchange(self, rec: ExchangeRecord) -> None:
         parent = rec.request
