@@ -344,3 +344,42 @@ def test_a_busy_instance_hands_the_request_to_another_while_failover_allows() ->
     with pytest.raises(Busy):  # no failover left: the refusal reaches the caller
         for i in range(4):
             cli.request("sim", ExecuteRequest(header=cli.header(), code=f"y{i}"), timeout=1)
+
+
+def test_a_node_takes_requests_before_its_token_can_be_seen(open_node: Open) -> None:
+    """A peer may send a request the moment it sees the liveliness token; one sent between
+    the token and the node's switch to ready was refused as "starting" (a role resolving
+    its model service at start-up failed on that). The state is checked at the instant the
+    token is declared, which a peer can never precede."""
+    server = open_node("sim", "s1")
+    states: list[str] = []
+    real = server._session
+
+    class Liveliness:
+        def __init__(self, inner: Any) -> None:
+            self._inner = inner
+
+        def declare_token(self, key: str) -> Any:
+            states.append(server._state)
+            return self._inner.declare_token(key)
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self._inner, name)
+
+    class Session:
+        def liveliness(self) -> Liveliness:
+            return Liveliness(real.liveliness())
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(real, name)
+
+    server._session = Session()
+    try:
+        server.serve(Recorder(server), concurrency=1)
+    finally:
+        server._session = real
+    assert states == ["ready"]
+    cli = open_node("cli", "c")
+    assert cli.wait_for_peers("sim", 1, 15) == ["s1"]
+    reply = cli.request("sim", ExecuteRequest(header=cli.header(), code="x"), timeout=15)
+    assert isinstance(reply, ExecuteResult) and reply.api_calls == ["x"]

@@ -352,10 +352,17 @@ class Node:
         can already be sent requests.
         """
         if self._token is None and not self._closed:
-            self._token = self._session.liveliness().declare_token(
-                topics.alive(self.ns, self.role, self.instance)
-            )
+            # Ready before the token exists: a peer that sees the token may send a request at
+            # once, and one that arrived in between was refused as "starting" (seen: a role
+            # resolving its model service at start-up failed on that refusal).
             self._state = "ready"
+            try:
+                self._token = self._session.liveliness().declare_token(
+                    topics.alive(self.ns, self.role, self.instance)
+                )
+            except BaseException:
+                self._state = "starting"
+                raise
 
     def drain(self) -> None:
         """Stop taking new requests: they are refused as retryable `Draining` errors, and a
