@@ -2,7 +2,7 @@
 
 Recorded logs replay by prompt content (the replay backend matches the rendered messages), so
 any change to what a role renders for the same request must be a new prompt version, never an
-edit of an existing one. `tests/data/prompt_golden.json` holds 24 requests (handcrafted ones
+edit of an existing one. `tests/data/prompt_golden.json` holds 25 requests (handcrafted ones
 with every prompt section, each solver version, and the requests of a demo run) with the
 messages, version label and answer schema they rendered to.
 """
@@ -10,6 +10,7 @@ messages, version label and answer schema they rendered to.
 from __future__ import annotations
 
 import json
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -41,14 +42,14 @@ def test_rendered_prompt_is_byte_identical(case: dict[str, Any]) -> None:
     assert prompt.response_schema() == case["response_schema"]
 
 
-def test_the_golden_file_covers_every_role_and_solver_version() -> None:
+def test_the_golden_file_covers_every_shipped_template() -> None:
+    """A new prompt version is pinned when it is added (then it can never silently change)."""
     pairs = {(c["role"], c["version"]) for c in _GOLDEN["cases"]}
-    assert pairs >= {
-        ("simplifier", "v1"),
-        ("solver", "v1"),
-        ("solver", "cfr"),
-        ("solver", "fltrnn"),
-        ("solver", "voyager"),
-        ("summarizer", "v1"),
-        ("critic", "v1"),
+    shipped = {
+        tuple(t.name.removesuffix(".md").split(".", 1))
+        for prompt in _PROMPTS.values()
+        for t in resources.files(prompt.package).joinpath("prompts").iterdir()
+        if t.name.startswith(f"{prompt.role}.") and t.name.endswith(".md")
     }
+    assert ("solver", "v2") in shipped and len(shipped) == 8
+    assert shipped <= pairs

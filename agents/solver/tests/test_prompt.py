@@ -5,7 +5,7 @@ from __future__ import annotations
 import msgspec
 import pytest
 from role_requests import H, requests, scene
-from triplebus.agents.solver.prompt import PROMPT, parse_answer
+from triplebus.agents.solver.prompt import PROMPT, _offsets, parse_answer
 from triplebus.llm import LLMMalformedResponse
 from triplebus.llm.prompting import estimate_tokens
 from triplebus.policy.api import builtin_api_defs
@@ -17,7 +17,7 @@ def text(req: SolveRequest | None = None, version: str = "v1") -> str:
     return "\n".join(m.content for m in PROMPT.render(r, version=version))  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("version", ["v1", "cfr", "fltrnn", "voyager"])
+@pytest.mark.parametrize("version", ["v1", "v2", "cfr", "fltrnn", "voyager"])
 def test_every_version_renders_system_then_user(version: str) -> None:
     messages = PROMPT.render(requests()["solver"], version=version)  # type: ignore[arg-type]
     assert [m.role for m in messages] == ["system", "user"]
@@ -206,3 +206,48 @@ def test_blocks_are_only_merged_into_the_last_when_it_holds_them_line_for_line()
     # untagged output beside the code, and an untagged tail after it, are not code
     out = "```python\npri.grab('block1')\n```\nOutput:\n```\nblock1 grabbed\n```\n```\nDone"
     assert parse_answer(out).code == "pri.grab('block1')\n"
+
+
+@pytest.mark.parametrize(
+    ("task", "expected"),
+    [
+        ("Move the gripper 0.10 m backward.", ["0.10 m backward = np.array([-0.10, 0.0, 0.0])"]),
+        ("Move the gripper 0.2 m left.", ["0.2 m left = np.array([0.0, 0.20, 0.0])"]),
+        ("Move the gripper 0.05 m right.", ["0.05 m right = np.array([0.0, -0.05, 0.0])"]),
+        ("Move the gripper 0.3 m forwards.", ["0.3 m forwards = np.array([0.30, 0.0, 0.0])"]),
+        ("Move the gripper 0.15 m downward.", ["0.15 m downward = np.array([0.0, 0.0, -0.15])"]),
+        (
+            "Place red_block 0.10 m left of blue_block, 0.05 m up.",
+            [
+                "0.10 m left = np.array([0.0, 0.10, 0.0])",
+                "0.05 m up = np.array([0.0, 0.0, 0.05])",
+            ],
+        ),
+        ("Pick up red_block.", []),
+        ("Move the gripper left a bit.", []),  # no distance: nothing to spell out
+    ],
+)
+def test_v2_spells_out_each_distance_as_a_robot_frame_offset(
+    task: str, expected: list[str]
+) -> None:
+    assert _offsets(task) == expected
+
+
+def test_v2_puts_the_apis_in_the_system_message_and_offsets_on_the_tasks() -> None:
+    req = SolveRequest(
+        header=H,
+        instruction="x",
+        tasks=["Pick up red_block.", "Move the gripper 0.10 m backward."],
+        scene=scene(),
+    )
+    system, user = PROMPT.render(req, version="v2")
+    assert "pri.get_current_pose()" in system.content  # what every episode shares comes first
+    assert "pri.get_current_pose()" not in user.content
+    assert "1. Pick up red_block.\n" in user.content
+    assert (
+        "2. Move the gripper 0.10 m backward.  [offset: 0.10 m backward = "
+        "np.array([-0.10, 0.0, 0.0])]" in user.content
+    )
+    # v1 renders the same request without them
+    v1_user = PROMPT.render(req, version="v1")[1].content
+    assert v1_user.endswith("2. Move the gripper 0.10 m backward.") and "[offset" not in v1_user

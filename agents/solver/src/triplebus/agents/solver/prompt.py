@@ -1,9 +1,10 @@
 """The solver's prompts, its answer and the parser every backend's reply goes through.
 
-Templates: `prompts/solver.<version>.md` beside this module (`v1` is Triple-S; `cfr`,
-`fltrnn` and `voyager` are the baselines' prompts), placeholders `{{scene}}`, `{{apis}}`,
-`{{demos}}`, `{{instruction}}`, `{{tasks}}` and `{{feedback}}`. The answer is free text: a
-little reasoning, then one ```python block with the whole program.
+Templates: `prompts/solver.<version>.md` beside this module (`v1` is Triple-S, `v2` Triple-S
+for small models; `cfr`, `fltrnn` and `voyager` are the baselines' prompts), placeholders
+`{{scene}}`, `{{apis}}`, `{{demos}}`, `{{instruction}}`, `{{tasks}}`, `{{tasks_with_offsets}}`
+and `{{feedback}}`. The answer is free text: a little reasoning, then one ```python block with
+the whole program.
 """
 
 from __future__ import annotations
@@ -77,6 +78,51 @@ def _render_task_section(req: SolveRequest) -> str:
     return "\n".join(lines)
 
 
+# Robot-frame unit vectors of the directions the simplifier writes (its prompt's rule 4).
+_AXES: dict[str, tuple[int, int, int]] = {
+    "forward": (1, 0, 0),
+    "backward": (-1, 0, 0),
+    "left": (0, 1, 0),
+    "right": (0, -1, 0),
+    "up": (0, 0, 1),
+    "down": (0, 0, -1),
+}
+_DISTANCE = re.compile(
+    r"(\d+(?:\.\d+)?)\s*m\s+(forwards?|backwards?|left|right|up|down|upwards?|downwards?)\b",
+    re.IGNORECASE,
+)
+
+
+def _direction(word: str) -> tuple[int, int, int]:
+    w = word.lower().removesuffix("s").removesuffix("ward")
+    return _AXES["forward" if w == "for" else "backward" if w == "back" else w]
+
+
+def _offsets(task: str) -> list[str]:
+    """Each "D m DIRECTION" of a minimal task as its robot-frame offset, e.g.
+    "0.10 m backward = np.array([-0.10, 0.0, 0.0])": the frame convention applied where the
+    code is written. Small models wrote "backward" as -z and "left" as -x with the convention
+    stated once in the system prompt (docs/MODELS.md)."""
+    out = []
+    for m in _DISTANCE.finditer(task):
+        d = float(m.group(1))
+        vec = ", ".join(f"{c * d:.2f}" if c else "0.0" for c in _direction(m.group(2)))
+        out.append(f"{m.group(1)} m {m.group(2)} = np.array([{vec}])")
+    return out
+
+
+def _render_tasks_with_offsets(req: SolveRequest) -> str:
+    section = _render_task_section(req)
+    if not req.tasks:
+        return section
+    lines = []
+    for i, task in enumerate(req.tasks, start=1):
+        found = _offsets(task)
+        lines.append(f"{i}. {task}" + (f"  [offset: {'; '.join(found)}]" if found else ""))
+    head = render_tasks(req.tasks)
+    return "\n".join(lines) + section[len(head) :]
+
+
 def _values(req: SolveRequest) -> dict[str, str]:
     return {
         "scene": render_scene(req.scene),
@@ -84,6 +130,7 @@ def _values(req: SolveRequest) -> dict[str, str]:
         "demos": _render_demos(req.demos),
         "instruction": req.instruction,
         "tasks": _render_task_section(req),
+        "tasks_with_offsets": _render_tasks_with_offsets(req),
         "feedback": _render_feedback(req),
     }
 
@@ -105,7 +152,9 @@ PROMPT: RolePrompt[SolveRequest] = RolePrompt(
     role="solver",
     request_type=SolveRequest,
     package="triplebus.agents.solver",
-    fields=frozenset({"scene", "apis", "demos", "instruction", "tasks", "feedback"}),
+    fields=frozenset(
+        {"scene", "apis", "demos", "instruction", "tasks", "tasks_with_offsets", "feedback"}
+    ),
     values=_values,
     schema=None,  # the answer is code, not JSON
     shrink=_shrink,
