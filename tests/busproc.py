@@ -79,6 +79,12 @@ class Proc:
             if (predicate in line) if isinstance(predicate, str) else predicate(line):
                 return line
 
+    def __enter__(self) -> Proc:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
     def stop(self) -> int:
         """Close stdin (the child's stop signal), wait bounded, kill if needed, close pipes."""
         if self.popen.poll() is None:

@@ -24,6 +24,7 @@ class ChatServer:
     def __init__(self, held: Iterable[str] = ()) -> None:
         self.gates = {model: threading.Event() for model in held}
         self.received: list[str] = []
+        self.authorization: list[str] = []  # the Authorization header of each request
         self.cond = threading.Condition()
         server = self
 
@@ -36,6 +37,7 @@ class ChatServer:
                 model = body["model"]
                 with server.cond:
                     server.received.append(model)
+                    server.authorization.append(self.headers.get("Authorization", ""))
                     server.cond.notify_all()
                 gate = server.gates.get(model)
                 if gate is not None:

@@ -23,6 +23,7 @@ from triplebus.llm import (
     LLMUnavailable,
     OpenAIBackend,
     RetryPolicy,
+    endpoint_listed,
     load_env_file,
     make_backend,
     resolve_api_key,
@@ -352,3 +353,45 @@ def test_retry_policy_bound() -> None:
 def test_unusable_config_is_refused(kw: dict[str, Any], match: str) -> None:
     with pytest.raises(LLMConfigError, match=match):
         OpenAIBackend(cfg("http://127.0.0.1:1/v1", **kw))
+
+
+@pytest.mark.timeout(10)
+@pytest.mark.parametrize(
+    ("bound", "sent"),
+    [
+        (None, "Bearer sk-bound"),  # no binding: the caller's own config decides
+        ("{url}", "Bearer sk-bound"),
+        ("{url}/", "Bearer sk-bound"),  # a trailing slash is the same endpoint
+        ("{url}/other", f"Bearer {NO_API_KEY}"),  # another path on the same host is not
+        ("https://api.example.com/v1", f"Bearer {NO_API_KEY}"),
+    ],
+)
+def test_a_key_goes_only_to_the_endpoints_it_is_bound_to(
+    server: ChatServer, bound: str | None, sent: str
+) -> None:
+    endpoints = None if bound is None else [bound.format(url=server.url)]
+    secrets = LLMSecrets(api_key="sk-bound", endpoints=endpoints)
+    b = make_backend(cfg(server.url), secrets=secrets)
+    try:
+        b.complete(call())
+    finally:
+        b.close()
+    assert server.seen[0].headers["authorization"] == sent
+
+
+@pytest.mark.parametrize(
+    ("url", "listed", "expected"),
+    [
+        ("http://127.0.0.1:8080/v1", ["HTTP://127.0.0.1:8080/v1/"], True),
+        ("https://api.openai.com/v1", ["https://API.openai.com:443/v1"], True),
+        ("http://127.0.0.1:8080/v1", ["http://127.0.0.1:8081/v1"], False),
+        ("http://127.0.0.1:8080/v1", ["https://127.0.0.1:8080/v1"], False),
+        ("http://127.0.0.1.evil.example/v1", ["http://127.0.0.1/v1"], False),
+        ("http://user@127.0.0.1/v1", ["http://127.0.0.1/v1"], True),  # userinfo is no host
+        ("http://127.0.0.1:notaport/v1", ["http://127.0.0.1/v1"], False),
+        ("/v1", ["/v1"], False),  # no host: never matches
+        ("http://127.0.0.1/v1", [], False),
+    ],
+)
+def test_endpoint_listed(url: str, listed: list[str], expected: bool) -> None:
+    assert endpoint_listed(url, listed) is expected

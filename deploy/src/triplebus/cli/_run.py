@@ -271,13 +271,19 @@ def _swap(args: argparse.Namespace) -> int:
         ack = acks.get(t)
         if ack is None:
             print(f"{args.role}/{t}: no acknowledgement within {args.wait} s", file=sys.stderr)
+        elif ack.error:
+            print(
+                f"{args.role}/{t}: swap refused, keeps {ack.current.backend}:"
+                f"{ack.current.model}: {ack.error}",
+                file=sys.stderr,
+            )
         else:
             print(
                 f"{args.role}/{t}: {ack.previous.backend}:{ack.previous.model} -> "
                 f"{ack.current.backend}:{ack.current.model} "
                 f"({ack.in_flight_on_previous} request(s) finishing on the old model)"
             )
-    return 0 if all(t in acks for t in targets) else 1
+    return 0 if all(t in acks and not acks[t].error for t in targets) else 1
 
 
 def _drain(args: argparse.Namespace) -> int:

@@ -34,7 +34,13 @@ from triplebus.llm._factory import make_backend
 from triplebus.llm._openai import DEFAULT_BASE_URL, OpenAIBackend, RetryPolicy
 from triplebus.llm._replay import ReplayBackend, prompt_digest, read_exchanges
 from triplebus.llm._rules import RulesBackend, RulesBackendError
-from triplebus.llm._secrets import NO_API_KEY, LLMSecrets, load_env_file, resolve_api_key
+from triplebus.llm._secrets import (
+    NO_API_KEY,
+    LLMSecrets,
+    endpoint_listed,
+    load_env_file,
+    resolve_api_key,
+)
 from triplebus.llm._types import LLMBackend, LLMCall, LLMReply
 from triplebus.llm.role import LLMRole, LLMRoleConfig
 
@@ -66,6 +72,7 @@ __all__ = [
     "RulesBackend",
     "RulesBackendError",
     "SwapResult",
+    "endpoint_listed",
     "load_env_file",
     "make_backend",
     "prompt_digest",

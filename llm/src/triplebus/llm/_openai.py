@@ -12,6 +12,7 @@ whole attempt for a server that sends its answer in one piece, as non-streaming 
 
 from __future__ import annotations
 
+import logging
 import math
 import re
 import time
@@ -35,13 +36,15 @@ from triplebus.llm._errors import (
     LLMTruncated,
     LLMUnavailable,
 )
-from triplebus.llm._secrets import NO_API_KEY, LLMSecrets, resolve_api_key
+from triplebus.llm._secrets import NO_API_KEY, LLMSecrets, endpoint_listed, resolve_api_key
 from triplebus.llm._types import LLMCall, LLMReply
 from triplebus.schemas import ChatMessage, ModelConfig
 
 __all__ = ["DEFAULT_BASE_URL", "OpenAIBackend", "RetryPolicy"]
 
 DEFAULT_BASE_URL = "https://api.openai.com/v1"
+
+log = logging.getLogger("triplebus.llm.openai")
 """Used when a config leaves `base_url` empty (set explicitly, so the openai client never
 takes it from OPENAI_BASE_URL behind the config's back)."""
 
@@ -154,11 +157,22 @@ class OpenAIBackend:
         *,
         retry: RetryPolicy | None = None,
     ) -> OpenAIBackend:
-        """Build a backend, taking the API key from `secrets` (see `resolve_api_key`).
+        """Build a backend, taking the API key from `secrets` (see `resolve_api_key`), sent
+        only if the config's endpoint is one the key is bound to (`LLMSecrets.endpoints`).
 
         Raises:
             LLMConfigError: the secrets' env file is unreadable or lacks the key.
         """
+        base_url = cfg.base_url or DEFAULT_BASE_URL
+        bound = secrets.endpoints if secrets is not None else None
+        if bound is not None and not endpoint_listed(base_url, bound):
+            if secrets is not None and (secrets.api_key or secrets.env_file):
+                log.warning(
+                    "the API key is not sent to %s: it is bound to %s",
+                    base_url,
+                    ", ".join(bound) or "no endpoint",
+                )
+            return cls(cfg, api_key=NO_API_KEY, retry=retry)
         return cls(cfg, api_key=resolve_api_key(secrets), retry=retry)
 
     def close(self) -> None:

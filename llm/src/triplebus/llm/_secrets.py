@@ -3,17 +3,28 @@
 Secrets never travel on the bus (a `ModelConfig` has no key field): each process reads its
 own. This module is the one place that turns a secrets config into a key; it never reads the
 process environment by itself (a caller that wants that passes `environ=os.environ`).
+
+A key is bound to endpoints (`LLMSecrets.endpoints`): a role's key goes only to the base URLs
+its own config names, so a hot swap (a message from the bus) that points the role elsewhere
+makes it call there without the key.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import msgspec
 from triplebus.llm._errors import LLMConfigError
 
-__all__ = ["NO_API_KEY", "LLMSecrets", "load_env_file", "resolve_api_key"]
+__all__ = [
+    "NO_API_KEY",
+    "LLMSecrets",
+    "endpoint_listed",
+    "load_env_file",
+    "resolve_api_key",
+]
 
 NO_API_KEY = "EMPTY"
 """Key sent when none is configured: local servers (vLLM, llama.cpp, Ollama) ignore it, and
@@ -27,11 +38,36 @@ class LLMSecrets(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
         api_key: the key itself; wins over `env_file`.
         env_file: path of a `KEY=VALUE` file (dotenv style) holding `api_key_var`.
         api_key_var: the variable holding the key in `env_file` (or in `environ`).
+        endpoints: the base URLs the key may be sent to; a call to any other goes without
+            it. None: wherever the config points (for a caller that writes the config
+            itself; a role always binds its key to its own config's endpoints).
     """
 
     api_key: str = ""
     env_file: str = ""
     api_key_var: str = "OPENAI_API_KEY"
+    endpoints: list[str] | None = None
+
+
+_DEFAULT_PORTS = {"http": 80, "https": 443}
+
+
+def _endpoint(url: str) -> tuple[str, str, int | None, str]:
+    u = urlsplit(url.strip())
+    scheme = u.scheme.lower()
+    try:
+        port = u.port or _DEFAULT_PORTS.get(scheme)
+    except ValueError:  # a port that is not a number: matches nothing but itself
+        port = None
+    return scheme, (u.hostname or "").lower(), port, u.path.rstrip("/")
+
+
+def endpoint_listed(url: str, listed: Sequence[str]) -> bool:
+    """Whether base URL `url` is one of `listed`: the same scheme, host, port and path
+    (case of scheme and host, a default port and a trailing slash do not matter). A URL
+    whose host is empty never matches."""
+    want = _endpoint(url)
+    return bool(want[1]) and any(_endpoint(other) == want for other in listed)
 
 
 def load_env_file(path: str | Path) -> dict[str, str]:

@@ -14,7 +14,8 @@ import threading
 import msgspec
 from triplebus.llm._client import ExchangeRecord, LLMClient
 from triplebus.llm._errors import LLMConfigError
-from triplebus.llm._secrets import LLMSecrets
+from triplebus.llm._openai import DEFAULT_BASE_URL
+from triplebus.llm._secrets import LLMSecrets, endpoint_listed
 from triplebus.runtime import Node, NodeConfig, TriplebusError
 from triplebus.schemas import (
     Drain,
@@ -33,13 +34,25 @@ log = logging.getLogger("triplebus.llm.role")
 
 
 class LLMRoleConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Config of a role that calls an LLM (simplifier, solver, summarizer)."""
+    """Config of a role that calls an LLM (simplifier, solver, summarizer).
+
+    Attributes:
+        api_key, env_file, api_key_var: where the role's API key comes from (`LLMSecrets`).
+        key_endpoints: the base URLs the key is sent to (default: only `model.base_url`, or
+            OpenAI's when that is empty). A swap to any other endpoint calls it without the
+            key: a message on the bus never decides where a secret goes.
+        swap_endpoints: the endpoints a hot swap may point the role at besides those (and
+            model services, which announce their endpoint on the bus); a swap elsewhere is
+            refused and acknowledged with the reason. None: any endpoint.
+    """
 
     node: NodeConfig
     model: ModelConfig = msgspec.field(default_factory=ModelConfig)
     api_key: str = ""
     env_file: str = ""
     api_key_var: str = "OPENAI_API_KEY"
+    key_endpoints: list[str] = []
+    swap_endpoints: list[str] | None = None
     concurrency: int = 2
     prompt_version: str = "v1"
 
@@ -58,12 +71,17 @@ class LLMRole:
         self._ack_topic = topics.control_ack(node.ns, role, node.instance)
         self._llm_topic = topics.llm(node.ns, role, node.instance)
         self._swap_lock = threading.Lock()
+        self._key_endpoints = cfg.key_endpoints or [cfg.model.base_url or DEFAULT_BASE_URL]
+        self._swap_endpoints = cfg.swap_endpoints
         self.client = LLMClient(
             self.resolve(cfg.model),
             role=role,
             on_exchange=self._publish_exchange,
             secrets=LLMSecrets(
-                api_key=cfg.api_key, env_file=cfg.env_file, api_key_var=cfg.api_key_var
+                api_key=cfg.api_key,
+                env_file=cfg.env_file,
+                api_key_var=cfg.api_key_var,
+                endpoints=self._key_endpoints,
             ),
             prompt_version=cfg.prompt_version,
         )
@@ -116,6 +134,22 @@ class LLMRole:
             context_tokens=model.context_tokens or info.n_ctx,
         )
 
+    def _check_endpoint(self, model: ModelConfig) -> None:
+        """Refuse a swap to an endpoint this role's config does not allow (`swap_endpoints`).
+        A model service's endpoint is asked over the bus from the `llm` identity, so naming
+        a service is allowed; so are the endpoints the key is bound to."""
+        if self._swap_endpoints is None or model.backend != "openai" or model.service:
+            return
+        url = model.base_url or DEFAULT_BASE_URL
+        allowed = [*self._key_endpoints, *self._swap_endpoints]
+        if not endpoint_listed(url, allowed):
+            raise LLMConfigError(
+                f"swap of role {self.role} to endpoint {url} refused",
+                expected=f"one of the endpoints in its config: {', '.join(allowed)}",
+                got=url,
+                hint="Add it to the role's `swap_endpoints` (its own config file) and restart it.",
+            )
+
     def _publish_exchange(self, rec: ExchangeRecord) -> None:
         parent = rec.request
         header = (
@@ -137,12 +171,25 @@ class LLMRole:
             ):
                 with self._swap_lock:
                     try:
+                        self._check_endpoint(model)
                         result = self.client.swap_detailed(self.resolve(model))
                     except TriplebusError as exc:
                         self.node.report(
                             "swap_failed",
                             f"swap to {model.backend}:{model.model} failed: {exc}",
                             "error",
+                        )
+                        current = self.client.config
+                        self.node.publish(
+                            self._ack_topic,
+                            RoleConfigAck(
+                                header=self.node.header(parent=msg),
+                                role=self.role,
+                                instance=self.node.instance,
+                                previous=current,
+                                current=current,
+                                error=f"{type(exc).__name__}: {exc}",
+                            ),
                         )
                         return
                 self.node.publish(

@@ -496,11 +496,15 @@ class Drain(Message, frozen=True, kw_only=True):
 
 
 class RoleConfigAck(Message, frozen=True, kw_only=True):
+    """An instance's answer to a `RoleConfig`: the swap done, or (`error` set) refused, in
+    which case `current` is the model it keeps."""
+
     role: str
     instance: str
     previous: ModelConfig
     current: ModelConfig
     in_flight_on_previous: int = 0
+    error: str = ""
 
 
 class LLMExchange(Message, frozen=True, kw_only=True):
