@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from recorder_testkit import NS, wait_until, write_episode_log
 from triplebus.runtime import Node
+from triplebus.schemas import ExecuteRequest, topics
 from triplebus.services.recorder import LogReader
 from triplebus.services.recorder._inspect import encode_png, inspect_log, render_html
 from triplebus.services.recorder._playback import PlaybackOptions, play, select
@@ -164,12 +165,30 @@ def test_rerun_diffs_replies_and_executes_both_codes(
 ) -> None:
     path = tmp_path / "ep.mcap"
     write_episode_log(path)
-    rep = rerun(hub, path, "solver", timeout=20)
+    rep = rerun(hub, path, "solver", timeout=20, execute=True)
     assert (rep.requests, rep.same, rep.different, rep.failed) == (2, 1, 1, 0)
     first, second = rep.items
     assert not first.same and "-boom()" in first.diff and "+pick('red_block')" in first.diff
     assert first.exec_recorded.startswith("NameError") and first.exec_new == "ok"
     assert second.same and second.exec_recorded == second.exec_new == "ok"
+
+
+def test_rerun_executes_nothing_unless_asked(
+    tmp_path: Path, hub: Node, standins: list[subprocess.Popen[str]]
+) -> None:
+    """A sim is live, yet by default not one ExecuteRequest reaches it: on a real robot a
+    re-run that executes moves the arm. Re-running the sim itself needs `execute` too."""
+    path = tmp_path / "ep.mcap"
+    write_episode_log(path)
+    sent: list[ExecuteRequest] = []
+    hub.subscribe(topics.Topic(f"triplebus/{NS}/rpc/sim/*/req", ExecuteRequest), sent.append)
+    rep = rerun(hub, path, "solver", timeout=20)
+    assert (rep.requests, rep.same, rep.different, rep.failed) == (2, 1, 1, 0)
+    assert all(it.exec_recorded == it.exec_new == "" for it in rep.items)
+    with pytest.raises(ValueError, match="--execute"):
+        rerun(hub, path, "sim", timeout=20)
+    rerun(hub, path, "solver", timeout=20, execute=True)
+    assert len(sent) == 4  # the control: executing does reach the sim, and is seen here
 
 
 def test_rerun_cli_swaps_the_model_first(
@@ -190,7 +209,6 @@ def test_rerun_cli_swaps_the_model_first(
         "http://127.0.0.1:1/v1",
         "--timeout",
         "20",
-        "--no-execute",
         "--json",
         "--connect",
         f"tcp/127.0.0.1:{hub_port}",

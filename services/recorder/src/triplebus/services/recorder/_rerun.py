@@ -126,7 +126,7 @@ def rerun(
     timeout: float = 120.0,
     model: ModelConfig | None = None,
     ack_timeout: float = 10.0,
-    execute: bool = True,
+    execute: bool = False,
     on_item: Callable[[RerunItem], None] | None = None,
 ) -> RerunReport:
     """Send every request `role` received in the log to a live instance and diff the replies.
@@ -139,14 +139,21 @@ def rerun(
         model: if given, first switch the role's model with a RoleConfig (control topic).
         ack_timeout: how long to wait for the role's RoleConfigAck(s).
         execute: when a sim is up and the replies are code, execute both and report both.
+            Off by default: on a real robot, executing moves the arm. Re-running the sim's
+            own requests executes them, so it needs `execute` too.
         on_item: called after each request (progress output).
 
     Raises:
         LogReadError: the log is missing or not MCAP.
-        ValueError: the role serves no requests.
+        ValueError: the role serves no requests, or it is the sim without `execute`.
     """
     if role not in topics.RPC:
         raise ValueError(f"role {role!r} serves no requests; roles that do: {sorted(topics.RPC)}")
+    if role == "sim" and not execute:
+        raise ValueError(
+            "re-running the sim's requests executes their code on the live sim (a real robot "
+            "moves): ask for it explicitly (`--execute`)"
+        )
     requests, replies, executes = recorded_exchanges(path, role)
     report = RerunReport(
         role=role, log=str(path), requests=len(requests), same=0, different=0, failed=0

@@ -205,7 +205,7 @@ def _rerun(args: argparse.Namespace) -> int:
                 args.rerun,
                 timeout=args.timeout,
                 model=model,
-                execute=not args.no_execute,
+                execute=args.execute,
                 on_item=show,
             )
         except (TriplebusError, ValueError) as exc:
@@ -334,9 +334,10 @@ def register(subparsers: Any) -> None:
     r.add_argument("--backend", default="openai", choices=["openai", "rules", "replay"])
     r.add_argument("--timeout", type=float, default=120.0, help="seconds per request")
     r.add_argument(
-        "--no-execute",
+        "--execute",
         action="store_true",
-        help="do not execute recorded and new code in a live sim",
+        help="also execute the recorded and the new code on the live sim, and compare (off by "
+        "default: on a real robot the arm moves; needed to re-run the sim itself)",
     )
     r.add_argument("--json", action="store_true", help="print one JSON report")
     _bus_args(p)
