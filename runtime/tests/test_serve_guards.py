@@ -7,6 +7,7 @@ and bounded waits on conditions.
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 import time
@@ -23,9 +24,18 @@ from triplebus.runtime import (
     Node,
     NodeConfig,
     RemoteError,
+    SchemaMismatch,
 )
 from triplebus.runtime._bus import ReplyCache, busy_reply, unguessable
-from triplebus.schemas import ExecuteRequest, ExecuteResult, Header, Message, topics
+from triplebus.schemas import (
+    ExecuteRequest,
+    ExecuteResult,
+    Header,
+    Message,
+    RpcError,
+    SolveResult,
+    topics,
+)
 
 NS = "guards"
 
@@ -383,3 +393,69 @@ def test_a_node_takes_requests_before_its_token_can_be_seen(open_node: Open) -> 
     assert cli.wait_for_peers("sim", 1, 15) == ["s1"]
     reply = cli.request("sim", ExecuteRequest(header=cli.header(), code="x"), timeout=15)
     assert isinstance(reply, ExecuteResult) and reply.api_calls == ["x"]
+
+
+# --- schema mismatch ---------------------------------------------------------------------
+# A peer of another schema version is simulated on the wire: the same JSON with a field of
+# another type, which is what an older or newer process sends.
+
+
+def _alien(msg: Message, **changed: Any) -> bytes:
+    return json.dumps({**json.loads(msgspec.json.encode(msg)), **changed}).encode()
+
+
+def test_a_request_of_another_schema_is_answered_as_such_not_left_to_time_out(
+    open_node: Open,
+) -> None:
+    """A request that does not decode as what the sim's key carries is refused at once with
+    a typed, non-retryable `SchemaMismatch` reply to its id, and nothing runs."""
+    server, handler, (cli,) = _serve(open_node, "c")
+    replies: list[RpcError] = []
+    cli.subscribe(topics.Topic(topics.rpc_reply(NS, "sim", "s1").key, RpcError), replies.append)
+    req = ExecuteRequest(header=cli.header(), code="x")
+    cli.publish_raw(REQ.key, _alien(req, code=["not", "a", "string"]))
+    _wait(lambda: bool(replies), "a reply to the undecodable request")
+    (reply,) = replies
+    assert reply.header.parent_id == req.header.msg_id and reply.header.sender == "s1"
+    assert (reply.error_kind, reply.retryable) == ("SchemaMismatch", False)
+    assert "could not decode the request" in reply.message
+    assert server.stats.dropped_malformed == 1 and handler.codes() == []
+    # the node goes on serving what it can decode
+    ok = cli.request("sim", ExecuteRequest(header=cli.header(), code="after"), timeout=15)
+    assert isinstance(ok, ExecuteResult) and handler.codes() == ["after"]
+
+
+def test_a_reply_of_another_schema_completes_its_request_with_a_typed_error(
+    open_node: Open,
+) -> None:
+    """The requester side: a reply that does not decode still names its request in its
+    header, so the request fails at once with `SchemaMismatch` instead of a timeout."""
+    server = open_node("sim", "s1")
+    rep_key = topics.rpc_reply(NS, "sim", "s1").key
+
+    def answer(key: str, payload: bytes, t_ns: int) -> None:
+        req = msgspec.json.decode(payload, type=ExecuteRequest)
+        reply = ExecuteResult(header=server.header(parent=req), ok=True)
+        server.publish_raw(rep_key, _alien(reply, ok={"newer": "type"}))
+
+    server.subscribe_raw(REQ.key, answer)
+    server.announce()
+    cli = open_node("cli", "c")
+    assert cli.wait_for_peers("sim", 1, 15) == ["s1"]
+    with pytest.raises(SchemaMismatch, match="reply from sim/s1 could not be decoded") as err:
+        cli.request("sim", ExecuteRequest(header=cli.header(), code="x"), timeout=600)
+    assert not err.value.retryable and cli.stats.dropped_malformed == 1
+
+
+def test_a_reply_that_cannot_be_published_is_replaced_by_a_typed_error(
+    open_node: Open,
+) -> None:
+    """A handler that returns a message its reply key does not carry (a bug) must not leave
+    the requester waiting: it gets the publishing error as an `RpcError`."""
+    server = open_node("sim", "s1")
+    server.serve(lambda req: SolveResult(header=server.header(parent=req), code=""), concurrency=1)
+    cli = open_node("cli", "c")
+    assert cli.wait_for_peers("sim", 1, 15) == ["s1"]
+    with pytest.raises(RemoteError, match="SolveResult cannot be published") as err:
+        cli.request("sim", ExecuteRequest(header=cli.header(), code="x"), timeout=600)
+    assert err.value.error_kind == "TypeError"

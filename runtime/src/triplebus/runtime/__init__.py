@@ -29,6 +29,7 @@ from triplebus.runtime.errors import (
     RemoteError,
     RequestError,
     RequestTimeout,
+    SchemaMismatch,
     TriplebusError,
 )
 
@@ -52,6 +53,7 @@ __all__ = [
     "RemoteError",
     "RequestError",
     "RequestTimeout",
+    "SchemaMismatch",
     "SignalStop",
     "Subscription",
     "TlsConfig",

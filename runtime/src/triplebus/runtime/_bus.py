@@ -384,7 +384,13 @@ def request_loop(
     refusal (the instance's queue was full) moves on to another live instance likewise, and is
     raised as `Busy` for the caller to retry later when there is none.
     """
-    from triplebus.runtime.errors import Busy, PeerLost, RemoteError, RequestTimeout
+    from triplebus.runtime.errors import (
+        Busy,
+        PeerLost,
+        RemoteError,
+        RequestTimeout,
+        SchemaMismatch,
+    )
 
     rid = msg.header.msg_id
     tried: set[str] = set()
@@ -427,6 +433,8 @@ def request_loop(
                     on_failover(inst, "is busy")
                     continue
                 raise Busy(role, inst, reply.message)
+            if reply.error_kind == "SchemaMismatch":
+                raise SchemaMismatch(role, inst, reply.message)
             raise RemoteError(role, inst, reply.error_kind, reply.message, reply.retryable)
         return reply
 
@@ -445,6 +453,26 @@ def answer(handler: Handler, req: Message, header: Callable[..., Header]) -> Mes
             reply, header=msgspec.structs.replace(reply.header, parent_id=rid)
         )
     return reply
+
+
+class _Envelope(msgspec.Struct):
+    """Only the header of a message of any type (other fields are ignored)."""
+
+    header: Header
+
+
+def envelope(payload: bytes) -> Header | None:
+    """The header of a payload that did not decode as its key's type, if it has one: enough
+    to answer (or complete) the request it belongs to with a typed error."""
+    try:
+        return msgspec.json.decode(payload, type=_Envelope).header
+    except msgspec.DecodeError:
+        return None
+
+
+def schema_mismatch_reply(header: Header, detail: str) -> RpcError:
+    """The refusal of a request that did not decode as the request type of its key."""
+    return RpcError(header=header, error_kind="SchemaMismatch", message=detail, retryable=False)
 
 
 def busy_reply(header: Header, message: str) -> RpcError:

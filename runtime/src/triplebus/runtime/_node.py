@@ -33,8 +33,11 @@ from triplebus.runtime._bus import (
     answer,
     busy_reply,
     draining_reply,
+    envelope,
+    error_reply,
     header_factory,
     request_loop,
+    schema_mismatch_reply,
     unguessable,
 )
 from triplebus.runtime._config import NodeConfig, default_instance, zenoh_config
@@ -476,10 +479,18 @@ class Node:
         self._publisher(key).put(payload)
         self.stats.published += 1
 
-    def subscribe(self, topic: Topic, callback: Callable[[Any], None]) -> _Sub:
+    def subscribe(
+        self,
+        topic: Topic,
+        callback: Callable[[Any], None],
+        *,
+        on_malformed: Callable[[bytes, DecodeError], None] | None = None,
+    ) -> _Sub:
         """Deliver every message on `topic.key` (may be a wildcard) to `callback`, decoded.
 
-        Malformed or wrong-type payloads are counted, reported as an `Event` and dropped.
+        Malformed or wrong-type payloads are counted, reported as an `Event` and dropped;
+        then `on_malformed`, if given, gets the payload and the error (`serve` answers a
+        request it cannot decode with it).
         """
         import zenoh
 
@@ -502,9 +513,13 @@ class Node:
                 try:
                     msg = decode(payload)
                 except msgspec.DecodeError as exc:
-                    self._malformed(
-                        DecodeError(str(sample.key_expr), expected, str(exc), len(payload))
-                    )
+                    err = DecodeError(str(sample.key_expr), expected, str(exc), len(payload))
+                    self._malformed(err)
+                    if on_malformed is not None:
+                        try:
+                            on_malformed(payload, err)
+                        except Exception as hook_exc:
+                            self._callback_failed(key, hook_exc)
                     continue
                 try:
                     callback(msg)
@@ -651,6 +666,16 @@ class Node:
 
         def run(req: Message, key: ReplyKey) -> None:
             reply = answer(handler, req, self.header)
+            if reply is not None and not isinstance(reply, rep_topic.type):
+                # A handler's bug must not leave the requester waiting for its timeout.
+                log.error("handler returned a %s for %s", type(reply).__name__, rep_topic.key)
+                reply = error_reply(
+                    self.header(parent=req),
+                    TypeError(
+                        f"{type(reply).__name__} cannot be published on {rep_topic.key!r}, "
+                        f"which carries {schema_name(rep_topic.type)}"
+                    ),
+                )
             replies.store(key, reply)
             if reply is not None and not self._closed:
                 self.publish(rep_topic, reply)
@@ -683,7 +708,21 @@ class Node:
                     rep_topic, busy_reply(self.header(parent=req), self._busy(req, refused))
                 )
 
-        self.subscribe(topics.rpc_request(self.ns, self.role, self.instance), on_request)
+        req_topic = topics.rpc_request(self.ns, self.role, self.instance)
+
+        def on_undecodable(payload: bytes, err: DecodeError) -> None:
+            # A request of another schema version: answer it as such at once (if it has a
+            # header to answer), instead of leaving its sender waiting for a timeout.
+            h = envelope(payload)
+            if h is None or not h.msg_id or self._closed:
+                return
+            header = msgspec.structs.replace(
+                self.header(episode_id=h.episode_id or None), parent_id=h.msg_id
+            )
+            detail = f"{self.role}/{self.instance} could not decode the request: {err}"
+            self.publish(rep_topic, schema_mismatch_reply(header, detail))
+
+        self.subscribe(req_topic, on_request, on_malformed=on_undecodable)
         self.announce()
 
     def _busy(self, req: Message, refused: _Refusal) -> str:
@@ -705,13 +744,20 @@ class Node:
             def on_sample(sample: Any) -> None:
                 key = str(sample.key_expr)
                 payload = sample.payload.to_bytes()
+                instance = key.split("/")[-2]  # rpc/<role>/<instance>/rep: where it came on
                 try:
                     reply = decode(payload)
                 except msgspec.DecodeError as exc:
-                    self._malformed(DecodeError(key, expected, str(exc), len(payload)))
+                    err = DecodeError(key, expected, str(exc), len(payload))
+                    self._malformed(err)
+                    # A reply of another schema version still completes its request, with a
+                    # typed error, if its header says which (bound like any reply).
+                    h = envelope(payload)
+                    if h is not None and h.parent_id:
+                        detail = f"the reply from {role}/{instance} could not be decoded: {err}"
+                        self._pending.resolve(schema_mismatch_reply(h, detail), role, instance)
                     return
-                # rpc/<role>/<instance>/rep: the instance whose reply key it came on.
-                self._pending.resolve(reply, role, key.split("/")[-2])
+                self._pending.resolve(reply, role, instance)
 
             self._reply_subs[role] = self._declare(topic.key, each_sample(on_sample))
 

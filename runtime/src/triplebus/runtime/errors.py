@@ -29,6 +29,7 @@ __all__ = [
     "RemoteError",
     "RequestError",
     "RequestTimeout",
+    "SchemaMismatch",
     "TriplebusError",
 ]
 
@@ -96,6 +97,18 @@ class RemoteError(RequestError):
         super().__init__(f"{role}/{instance} answered {error_kind}: {message}")
         self.role, self.instance = role, instance
         self.error_kind, self.remote_message, self.retryable = error_kind, message, retryable
+
+
+class SchemaMismatch(RemoteError):
+    """The request or its reply did not decode as the message type its key carries: the two
+    processes run different schema versions. Not retryable: sent again, it fails again.
+
+    Raised when the serving instance says it could not decode the request, or when its reply
+    does not decode here; either way at once, instead of a timeout.
+    """
+
+    def __init__(self, role: str, instance: str, message: str) -> None:
+        super().__init__(role, instance, "SchemaMismatch", message, False)
 
 
 class Busy(RemoteError):
