@@ -100,3 +100,15 @@ def test_parse_errors_keep_the_raw_answer(text: str, match: str) -> None:
     with pytest.raises(LLMMalformedResponse, match=match) as ei:
         parse_answer(text)
     assert ei.value.raw == text
+
+
+def test_v2_examples_are_answers_the_parser_and_schema_accept() -> None:
+    """What the worked examples teach is exactly the answer format the role takes."""
+    system, user = PROMPT.render(requests()["simplifier"], version="v2")
+    answers = [line for line in system.content.splitlines() if line.startswith('{"tasks"')]
+    assert len(answers) == 7  # the format line and six examples
+    schema = PROMPT.response_schema()
+    for line in answers[1:]:
+        jsonschema.validate(json.loads(line), schema)
+        assert parse_answer(line).tasks or parse_answer(line).cannot
+    assert "Examples" not in user.content  # all of it before the scene, for the prompt cache

@@ -223,6 +223,16 @@ def test_blocks_are_only_merged_into_the_last_when_it_holds_them_line_for_line()
                 "0.05 m up = np.array([0.0, 0.0, 0.05])",
             ],
         ),
+        (
+            "Move the gripper 0.2 m to your right.",
+            ["0.2 m to your right = np.array([0.0, -0.20, 0.0])"],
+        ),
+        ("Move the gripper 0.1 m to the left.", ["0.1 m to the left = np.array([0.0, 0.10, 0.0])"]),
+        (
+            "Move the gripper to 0.10 m above blue_block.",
+            ["0.10 m above = np.array([0.0, 0.0, 0.10])"],
+        ),
+        ("Move the gripper 0.1 m to my left.", []),  # a person's frame: not the robot's to guess
         ("Pick up red_block.", []),
         ("Move the gripper left a bit.", []),  # no distance: nothing to spell out
     ],

@@ -87,15 +87,19 @@ _AXES: dict[str, tuple[int, int, int]] = {
     "up": (0, 0, 1),
     "down": (0, 0, -1),
 }
+# "0.2 m left", "0.2 m to the left", "0.2 m to your left" (the robot's own: a person's "my
+# left" is the simplifier's to resolve), "0.1 m above blue_block".
 _DISTANCE = re.compile(
-    r"(\d+(?:\.\d+)?)\s*m\s+(forwards?|backwards?|left|right|up|down|upwards?|downwards?)\b",
+    r"(\d+(?:\.\d+)?)\s*m\s+(?:to\s+(?:the\s+|your\s+)?)?"
+    r"(forwards?|backwards?|left|right|up|down|upwards?|downwards?|above|below)\b",
     re.IGNORECASE,
 )
 
 
 def _direction(word: str) -> tuple[int, int, int]:
     w = word.lower().removesuffix("s").removesuffix("ward")
-    return _AXES["forward" if w == "for" else "backward" if w == "back" else w]
+    w = {"for": "forward", "back": "backward", "above": "up", "below": "down"}.get(w, w)
+    return _AXES[w]
 
 
 def _offsets(task: str) -> list[str]:
@@ -107,7 +111,7 @@ def _offsets(task: str) -> list[str]:
     for m in _DISTANCE.finditer(task):
         d = float(m.group(1))
         vec = ", ".join(f"{c * d:.2f}" if c else "0.0" for c in _direction(m.group(2)))
-        out.append(f"{m.group(1)} m {m.group(2)} = np.array([{vec}])")
+        out.append(f"{m.group(0)} = np.array([{vec}])")
     return out
 
 
