@@ -170,10 +170,35 @@ def test_peers_command_lists_live_nodes(procs: list[Proc]) -> None:
              "--connect", f"tcp/127.0.0.1:{port}"],
             capture_output=True, text=True, timeout=60,
         )  # fmt: skip
-    assert out.returncode == 0, out.stderr
-    links = json.loads(out.stdout)
-    assert links["nodes"] == {"recorder": ["r1"], "sim": ["w1"]}
-    assert links["sees"] == {"r1": links["others"], "w1": links["others"]}, links
+        assert out.returncode == 0, out.stderr
+        links = json.loads(out.stdout)
+        assert links["nodes"] == {"recorder": ["r1"], "sim": ["w1"]}
+        assert links["sees"] == {"r1": links["others"], "w1": links["others"]}, links
+
+        def health(*expect: str) -> subprocess.CompletedProcess[str]:
+            return subprocess.run(
+                [sys.executable, "-m", "triplebus.cli", "peers", "--ns", "t",
+                 "--connect", f"tcp/127.0.0.1:{port}", *expect],
+                capture_output=True, text=True, timeout=60,
+            )  # fmt: skip
+
+        assert health("--expect", "sim", "--expect", "recorder=1").returncode == 0
+        short = health("--expect", "sim=2", "--expect", "solver")
+        assert short.returncode == 3
+        assert "expected 1 more live sim" in short.stderr
+        assert "expected 1 more live solver" in short.stderr
+    # Nobody in this namespace: exit 1, and a bus config that cannot be read: exit 2.
+    nobody = subprocess.run(
+        [sys.executable, "-m", "triplebus.cli", "peers", "--ns", "empty", "--wait", "0.5",
+         "--connect", f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert nobody.returncode == 1 and "no triplebus nodes seen" in nobody.stderr
+    bad = subprocess.run(
+        [sys.executable, "-m", "triplebus.cli", "peers", "--bus-config", "/nonexistent.toml"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "ConfigError" in bad.stderr
 
 
 def test_a_request_nobody_could_take_is_reported_as_unsent() -> None:

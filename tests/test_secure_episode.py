@@ -1,11 +1,14 @@
 """The access table is enough for the real system: every role as a client of the secure router
 with its own identity runs an episode end to end, an operator swaps the solver's model, and
-the recorder records all of it (issue 16, deliverable 1). A grant the roles need and the
-table lacks fails here, whatever the matrix says."""
+the recorder records all of it (issue 16, deliverable 1). The operator uses the documented
+commands (`peers`, `submit`, `swap`) with its bus config (deliverable 4). A grant the roles
+need and the table lacks fails here, whatever the matrix says."""
 
 from __future__ import annotations
 
-import threading
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import msgspec
@@ -13,19 +16,29 @@ import pytest
 from busproc import Proc, free_port
 from triplebus.runtime import Node, NodeConfig, load_config
 from triplebus.runtime.access import default_identities
-from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec, submit
+from triplebus.runtime.cliopts import BUS_CONFIG_ENV
+from triplebus.runtime.deployment import Deployment, DeploymentConfig, ProcSpec
 from triplebus.runtime.pki import make_pki
-from triplebus.schemas import ModelConfig, RoleConfig, RoleConfigAck, topics
+from triplebus.schemas import EpisodeResult
 
 pytestmark = pytest.mark.slow
+
+
+def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "triplebus.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env={**os.environ, **(env or {})},
+    )
+
 
 NS = "sec"
 ROLES = ("recorder", "sim", "library", "simplifier", "solver", "summarizer", "supervisor")
 
 
 def test_an_episode_a_swap_and_the_recording_on_the_secure_bus(tmp_path: Path) -> None:
-    import sys
-
     ep = f"tls/127.0.0.1:{free_port()}"
     pki = make_pki(tmp_path / "pki", default_identities(), listen=[ep], connect=[ep])
 
@@ -46,23 +59,27 @@ def test_an_episode_a_swap_and_the_recording_on_the_secure_bus(tmp_path: Path) -
         with Node(operator) as node:
             dep.start()
             dep.wait_ready(node)
-            res = submit(node, "Close the gripper.", timeout=120)
+            # The documented commands, as an operator runs them: one bus config for all.
+            op = str(pki.node_file("operator"))
+            peers = _cli("peers", "--bus-config", op, "--ns", NS, "--expect", "sim",
+                         "--expect", "solver", "--expect", "supervisor")  # fmt: skip
+            assert peers.returncode == 0, peers.stderr
+            done = _cli("submit", "Close the gripper.", "--ns", NS, "--json", "--timeout", "120",
+                        env={BUS_CONFIG_ENV: op})  # fmt: skip
+            assert done.returncode == 0, done.stderr
+            res = msgspec.json.decode(done.stdout.strip().splitlines()[-1], type=EpisodeResult)
             assert res.outcome == "executed", res.error
             assert "gripper_ctrl('close')" in res.code
-            # Swap the solver's model, as `triplebus swap` does: a control message, an ack.
-            acks: list[RoleConfigAck] = []
-            got = threading.Event()
-            node.subscribe(
-                topics.Topic(f"triplebus/{NS}/control/solver/*/ack", RoleConfigAck),
-                lambda a: (acks.append(a), got.set()),
-            )
-            model = ModelConfig(backend="rules", model="rules-v1", temperature=0.5)
-            swap = RoleConfig(header=node.header(), role="solver", model=model)
-            for _ in range(50):  # until the ack subscription has reached the router
-                node.publish(topics.control(NS, "solver"), swap)
-                if got.wait(0.2):
-                    break
-            assert acks and acks[0].current.temperature == 0.5
+            swap = _cli("swap", "solver", "--backend", "rules", "--model", "rules-v1",
+                        "--temperature", "0.5", "--bus-config", op, "--ns", NS)  # fmt: skip
+            assert swap.returncode == 0, swap.stderr
+            assert "-> rules:rules-v1" in swap.stdout
+            # Without credentials the same commands do not get on the bus.
+            stranger = _cli("peers", "--connect", ep, "--mode", "client", "--ns", NS,
+                            "--wait", "1")  # fmt: skip
+            assert stranger.returncode == 2, (stranger.returncode, stranger.stderr)
+            assert "BusError" in stranger.stderr
+            assert "solver" not in stranger.stdout
     finally:
         dep.stop()
         router.stop()

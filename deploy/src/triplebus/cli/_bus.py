@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from triplebus.runtime import BusConfig, ConfigError, Node, NodeConfig, stop_on_signals
+from triplebus.runtime import ConfigError, Node, stop_on_signals
+from triplebus.runtime.cliopts import add_bus_options, bus_node_config
 
 __all__ = ["register", "register_bench", "run_router"]
 
@@ -73,10 +74,8 @@ def _router(args: argparse.Namespace) -> int:
 
 
 def client_node(args: argparse.Namespace) -> Node:
-    """The node a one-shot CLI command joins the bus with (options from `add_bus_args`)."""
-    listen = [] if args.mode == "client" else ["tcp/127.0.0.1:0"]
-    bus = BusConfig(mode=args.mode, connect=args.connect, listen=listen)
-    return Node(NodeConfig(role="cli", ns=args.ns, bus=bus, heartbeat_s=0))
+    """The node a one-shot CLI command joins the bus with (options from `add_bus_options`)."""
+    return Node(bus_node_config(args))
 
 
 def _peers(args: argparse.Namespace) -> int:
@@ -95,7 +94,7 @@ def _peers(args: argparse.Namespace) -> int:
         if first.wait(args.wait):
             time.sleep(0.3)
         listed = {r: sorted(i) for r, i in sorted(found.items()) if i and r != "cli"}
-        sees = _links(node, args.ns, found, args.wait) if args.links else {}
+        sees = _links(node, node.ns, found, args.wait) if args.links else {}
         models = _models(node, listed.get("llm", []), args.wait)
         others = sum(len(i) for i in found.values()) - 1
         if args.json:
@@ -123,7 +122,32 @@ def _peers(args: argparse.Namespace) -> int:
                     "between unlinked nodes does not flow; check listen endpoints and gossip)",
                     file=sys.stderr,
                 )
-    return 0
+    missing = {
+        role: n - len(listed.get(role, [])) for role, n in _expected(args.expect or []).items()
+    }
+    missing = {r: k for r, k in missing.items() if k > 0}
+    for role, k in sorted(missing.items()):
+        print(f"expected {k} more live {role} instance(s)", file=sys.stderr)
+    if missing:
+        return PEERS_MISSING
+    return 0 if listed else PEERS_NONE
+
+
+PEERS_NONE = 1
+"""`triplebus peers` saw no node at all (nothing runs, or the bus config is wrong)."""
+PEERS_MISSING = 3
+"""`triplebus peers --expect` saw fewer live instances of a role than expected."""
+
+
+def _expected(specs: list[str]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for spec in specs:
+        role, _, n = spec.partition("=")
+        try:
+            out[role] = int(n) if n else 1
+        except ValueError:
+            raise ConfigError(f"--expect {spec!r}: expected ROLE or ROLE=N") from None
+    return out
 
 
 def _models(node: Node, instances: list[str], wait: float) -> dict[str, dict[str, Any]]:
@@ -171,24 +195,6 @@ def _links(node: Node, ns: str, found: dict[str, set[str]], wait: float) -> dict
     return dict(sorted(sees.items()))
 
 
-def add_bus_args(p: argparse.ArgumentParser) -> None:
-    """Options every command that joins the bus as a client shares."""
-    p.add_argument("--ns", default="default", help="deployment namespace (default: default)")
-    p.add_argument(
-        "--connect",
-        nargs="+",
-        default=["tcp/127.0.0.1:7447"],
-        metavar="ENDPOINT",
-        help="Zenoh endpoints to connect to (default: tcp/127.0.0.1:7447)",
-    )
-    p.add_argument(
-        "--mode",
-        choices=["peer", "client"],
-        default="peer",
-        help="join as a peer (default) or as a client of a router",
-    )
-
-
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
         "router",
@@ -208,10 +214,18 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
     p = sub.add_parser(
         "peers",
-        help="list the live nodes of a deployment",
-        description="List live triplebus nodes (from liveliness tokens).",
+        help="list the live nodes of a deployment (a health check with --expect)",
+        description="List live triplebus nodes (from liveliness tokens). Exit status: 0 when "
+        "it saw nodes (and every --expect holds), 1 when it saw none, 2 when the bus could "
+        "not be joined (a bad bus config, refused credentials), 3 when an --expect failed.",
     )
-    add_bus_args(p)
+    add_bus_options(p)
+    p.add_argument(
+        "--expect",
+        action="append",
+        metavar="ROLE[=N]",
+        help="fail (exit 3) unless at least N (default 1) instances of ROLE are live; repeatable",
+    )
     p.add_argument("--wait", type=float, default=2.0, help="seconds to wait for the first node")
     p.add_argument(
         "--links",

@@ -11,8 +11,9 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from triplebus.cli._bus import add_bus_args, client_node
+from triplebus.cli._bus import client_node
 from triplebus.runtime import TriplebusError, load_config, stop_on_signals
+from triplebus.runtime.cliopts import add_bus_options
 from triplebus.runtime.deployment import (
     Deployment,
     DeploymentConfig,
@@ -257,16 +258,18 @@ def _swap(args: argparse.Namespace) -> int:
                 done.set()
 
         node.subscribe(
-            topics.Topic(f"triplebus/{args.ns}/control/{args.role}/*/ack", RoleConfigAck), on_ack
+            topics.Topic(f"triplebus/{node.ns}/control/{args.role}/*/ack", RoleConfigAck), on_ack
         )
-        time.sleep(0.3)  # the ack subscription reaches the roles before the control message
-        node.publish(
-            topics.control(args.ns, args.role),
-            RoleConfig(
-                header=node.header(), role=args.role, instance=args.instance or "", model=model
-            ),
+        swap = RoleConfig(
+            header=node.header(), role=args.role, instance=args.instance or "", model=model
         )
-        done.wait(args.wait)
+        # The same message again until every target has acknowledged it: the ack subscription
+        # may reach the router after the first copy. A role answers a copy with the ack it
+        # already sent and swaps once.
+        deadline = time.monotonic() + args.wait
+        while not done.is_set() and time.monotonic() < deadline:
+            node.publish(topics.control(node.ns, args.role), swap)
+            done.wait(min(0.5, max(0.0, deadline - time.monotonic())))
     for t in targets:
         ack = acks.get(t)
         if ack is None:
@@ -288,15 +291,22 @@ def _swap(args: argparse.Namespace) -> int:
 
 def _drain(args: argparse.Namespace) -> int:
     with client_node(args) as node:
-        node.wait_for_peers(args.role, 1, 5)
-        time.sleep(0.3)
-        node.publish(
-            topics.control(args.ns, args.role),
-            Drain(header=node.header(), role=args.role, instance=args.instance),
-        )
+        seen_by = time.monotonic() + min(args.wait, 10.0)
+        while args.instance not in node.peers(args.role) and time.monotonic() < seen_by:
+            time.sleep(0.05)
+        if args.instance not in node.peers(args.role):
+            print(f"{args.role}/{args.instance}: no such live instance", file=sys.stderr)
+            return 1
+        drain = Drain(header=node.header(), role=args.role, instance=args.instance)
         deadline = time.monotonic() + args.wait
+        sent = 0.0
+        # Sent again every half second until the instance has left: the first copy may go
+        # out before this command's session is known to the router; a role drains once.
         while args.instance in node.peers(args.role) and time.monotonic() < deadline:
-            time.sleep(0.1)
+            if time.monotonic() - sent >= 0.5:
+                node.publish(topics.control(node.ns, args.role), drain)
+                sent = time.monotonic()
+            time.sleep(0.05)
         gone = args.instance not in node.peers(args.role)
     print(f"{args.role}/{args.instance}: {'drained' if gone else 'still serving'}")
     return 0 if gone else 1
@@ -371,7 +381,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         description="Submit one instruction to a running deployment.",
     )
     p.add_argument("instruction")
-    add_bus_args(p)
+    add_bus_options(p)
     p.add_argument("--scene", default="observable", help="observable | partial")
     p.add_argument("--perception", action="store_true", help="use the perceived scene")
     p.add_argument("--timeout", type=float, default=180.0)
@@ -401,7 +411,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("--max-tokens", type=int, default=1024)
     p.add_argument("--instance", default="", help="only this instance (default: all)")
     p.add_argument("--wait", type=float, default=10.0, help="seconds to wait for acknowledgements")
-    add_bus_args(p)
+    add_bus_options(p)
     p.set_defaults(func=_swap)
 
     p = sub.add_parser(
@@ -413,5 +423,5 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p.add_argument("role", choices=LLM_ROLES)
     p.add_argument("instance")
     p.add_argument("--wait", type=float, default=60.0)
-    add_bus_args(p)
+    add_bus_options(p)
     p.set_defaults(func=_drain)

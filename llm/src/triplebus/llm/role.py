@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections import OrderedDict
 
 import msgspec
 from triplebus.llm._client import ExchangeRecord, LLMClient
@@ -71,6 +72,11 @@ class LLMRole:
         self._ack_topic = topics.control_ack(node.ns, role, node.instance)
         self._llm_topic = topics.llm(node.ns, role, node.instance)
         self._swap_lock = threading.Lock()
+        # Acks of the swaps done, by the RoleConfig's msg_id: `triplebus swap` sends its
+        # message again until it is acknowledged (its ack subscription may reach the router
+        # after the first copy), and a copy is answered with the same ack, never swapped twice.
+        self._acks: OrderedDict[str, RoleConfigAck] = OrderedDict()
+        self._draining = False
         self._key_endpoints = cfg.key_endpoints or [cfg.model.base_url or DEFAULT_BASE_URL]
         self._swap_endpoints = cfg.swap_endpoints
         self.client = LLMClient(
@@ -170,6 +176,10 @@ class LLMRole:
                 self.node.instance,
             ):
                 with self._swap_lock:
+                    done = self._acks.get(msg.header.msg_id)
+                    if done is not None:
+                        self.node.publish(self._ack_topic, done)
+                        return
                     try:
                         self._check_endpoint(model)
                         result = self.client.swap_detailed(self.resolve(model))
@@ -180,31 +190,35 @@ class LLMRole:
                             "error",
                         )
                         current = self.client.config
-                        self.node.publish(
-                            self._ack_topic,
-                            RoleConfigAck(
-                                header=self.node.header(parent=msg),
-                                role=self.role,
-                                instance=self.node.instance,
-                                previous=current,
-                                current=current,
-                                error=f"{type(exc).__name__}: {exc}",
-                            ),
+                        ack = RoleConfigAck(
+                            header=self.node.header(parent=msg),
+                            role=self.role,
+                            instance=self.node.instance,
+                            previous=current,
+                            current=current,
+                            error=f"{type(exc).__name__}: {exc}",
                         )
-                        return
-                self.node.publish(
-                    self._ack_topic,
-                    RoleConfigAck(
-                        header=self.node.header(parent=msg),
-                        role=self.role,
-                        instance=self.node.instance,
-                        previous=result.previous,
-                        current=result.current,
-                        in_flight_on_previous=result.in_flight_on_previous,
-                    ),
-                )
-                log.info("swapped model %s -> %s", result.previous.model, result.current.model)
+                    else:
+                        ack = RoleConfigAck(
+                            header=self.node.header(parent=msg),
+                            role=self.role,
+                            instance=self.node.instance,
+                            previous=result.previous,
+                            current=result.current,
+                            in_flight_on_previous=result.in_flight_on_previous,
+                        )
+                        log.info(
+                            "swapped model %s -> %s", result.previous.model, result.current.model
+                        )
+                    self._acks[msg.header.msg_id] = ack
+                    while len(self._acks) > 64:
+                        self._acks.popitem(last=False)
+                self.node.publish(self._ack_topic, ack)
             case Drain(role=r, instance=inst) if r == self.role and inst == self.node.instance:
+                with self._swap_lock:
+                    if self._draining:
+                        return  # a copy (`triplebus drain` sends until the instance leaves)
+                    self._draining = True
                 log.info("draining: no new requests; in flight: %d", self.node.in_flight())
                 self.node.drain()
                 threading.Thread(target=self._leave_when_idle, name="drain", daemon=True).start()

@@ -12,44 +12,9 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
+from triplebus.runtime.cliopts import add_bus_options, bus_node_config
 
 __all__ = ["register", "register_bench"]
-
-
-def _bus_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("bus")
-    g.add_argument(
-        "--bus-config",
-        metavar="NODE.toml",
-        help="a NodeConfig TOML ([bus] table etc.) instead of the flags below",
-    )
-    g.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to (default: tcp/127.0.0.1:7447)",
-    )
-    g.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on (default: an ephemeral loopback port)",
-    )
-
-
-def _node_config(args: argparse.Namespace, role: str, ns: str) -> Any:
-    from triplebus.runtime import DEFAULT_HUB, BusConfig, NodeConfig, load_config
-
-    if args.bus_config:
-        cfg = load_config(NodeConfig, args.bus_config, [f"role={role}", f"ns={ns}"])
-        return msgspec.structs.replace(cfg, heartbeat_s=0)
-    bus = BusConfig(
-        connect=args.connect or [DEFAULT_HUB],
-        listen=args.listen or ["tcp/127.0.0.1:0"],
-    )
-    return NodeConfig(role=role, ns=ns, bus=bus, heartbeat_s=0)
 
 
 def _fail(exc: Exception) -> int:
@@ -125,7 +90,7 @@ def _replay(args: argparse.Namespace) -> int:
     ns = args.as_ns or topics.parse_key(msgs[0].topic)[0]
     span = (msgs[-1].log_ns - msgs[0].log_ns) / 1e9
     try:
-        node = Node(_node_config(args, "cli", ns))
+        node = Node(bus_node_config(args, "cli", ns=ns))
     except TriplebusError as exc:
         return _fail(exc)
     with node:
@@ -177,7 +142,7 @@ def _rerun(args: argparse.Namespace) -> int:
             backend=args.backend, model=args.model or "", base_url=args.base_url or ""
         )
     try:
-        node = Node(_node_config(args, "cli", args.ns))
+        node = Node(bus_node_config(args, "cli", ns=args.ns))
     except TriplebusError as exc:
         return _fail(exc)
 
@@ -340,7 +305,7 @@ def register(subparsers: Any) -> None:
         "default: on a real robot the arm moves; needed to re-run the sim itself)",
     )
     r.add_argument("--json", action="store_true", help="print one JSON report")
-    _bus_args(p)
+    add_bus_options(p, ns=False, listen=True)
     p.set_defaults(func=_replay)
 
     p = subparsers.add_parser(
