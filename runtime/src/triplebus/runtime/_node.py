@@ -603,16 +603,26 @@ class Node:
             asked=asked,
         )
 
-    def report(self, kind: str, message: str, level: str = "warning", **detail: Any) -> None:
-        """Publish a typed `Event` on this node's event topic (nothing once it is closed)."""
+    def report(
+        self,
+        kind: str,
+        message: str,
+        level: str = "warning",
+        *,
+        episode_id: str = "",
+        **detail: Any,
+    ) -> None:
+        """Publish a typed `Event` on this node's event topic (nothing once it is closed);
+        with `episode_id`, in that episode (its timeline in `triplebus inspect` shows it)."""
         if self._closed:
             return
         import zenoh
 
+        header = self.header(episode_id=episode_id or None)
         try:
             self.publish(
                 self._event_topic,
-                Event(header=self.header(), level=level, kind=kind, message=message, detail=detail),  # type: ignore[arg-type]
+                Event(header=header, level=level, kind=kind, message=message, detail=detail),  # type: ignore[arg-type]
             )
         except zenoh.ZError:
             log.warning("could not publish %s event (session closing?)", kind)

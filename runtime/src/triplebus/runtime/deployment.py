@@ -29,7 +29,7 @@ from typing import IO, Any, Literal
 
 import msgspec
 from triplebus.runtime import DEFAULT_HUB, BusConfig, ConfigError, Node, NodeConfig
-from triplebus.runtime.errors import RemoteError
+from triplebus.runtime.errors import PeerLost, RemoteError
 from triplebus.schemas import EpisodeResult, TaskSubmission
 
 __all__ = [
@@ -372,12 +372,24 @@ class Deployment:
 
 
 def submit(
-    node: Node, instruction: str, *, task_id: str = "", timeout: float = 300.0, **fields: Any
+    node: Node,
+    instruction: str,
+    *,
+    task_id: str = "",
+    timeout: float = 300.0,
+    retry_lost: bool = True,
+    **fields: Any,
 ) -> EpisodeResult:
     """Send one task to a supervisor and wait for its episode result.
 
+    If the supervisor running the episode is lost (its process died, or it was cut off longer
+    than the lease), the same submission, with the same id, is sent once more to a live
+    supervisor (a restarted one, or another), and a `episode_retried` event says so. Only
+    once: a second loss is raised. The lost supervisor's work is not undone; on a real robot
+    part of the episode may have run, as the event's text says.
+
     Raises:
-        RequestError: no supervisor, or no answer in time.
+        RequestError: no supervisor, or no answer in time, or the supervisor was lost twice.
         RemoteError: the supervisor answered with something else than an `EpisodeResult`.
     """
     header = node.header()
@@ -388,7 +400,23 @@ def submit(
         timeout_s=timeout,
         **fields,
     )
-    rep = node.request("supervisor", sub, timeout=timeout + 5, peer_wait=30.0)
+    try:
+        rep = node.request("supervisor", sub, timeout=timeout + 5, peer_wait=30.0)
+    except PeerLost as lost:
+        if not retry_lost:
+            raise
+        node.report(
+            "episode_retried",
+            f"supervisor {lost.instance} was lost running episode {sub.header.episode_id} "
+            f"({sub.task_id}); sending it once more, under the same id (what the lost one "
+            "already executed is not undone)",
+            "warning",
+            episode_id=sub.header.episode_id,
+            task_id=sub.task_id,
+            lost=lost.instance,
+        )
+        log.warning("supervisor %s lost: episode %s sent again", lost.instance, sub.task_id)
+        rep = node.request("supervisor", sub, timeout=timeout + 5, peer_wait=30.0)
     if not isinstance(rep, EpisodeResult):
         raise RemoteError(
             "supervisor", rep.header.sender, "UnexpectedReply",
