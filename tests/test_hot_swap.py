@@ -12,9 +12,11 @@ import json
 import subprocess
 import sys
 import threading
+import time
 from collections import Counter
 from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import pytest
 from busproc import Proc, free_port
@@ -32,7 +34,7 @@ def chat() -> Iterator[ChatServer]:
     server.close()
 
 
-def _solver(hub: str, instance: str, url: str, model: str) -> Proc:
+def _solver(hub: str, instance: str, url: str, model: str, *extra: str) -> Proc:
     sets = [
         f"node.ns={NS}",
         f"node.bus.connect={json.dumps([hub])}",
@@ -43,6 +45,7 @@ def _solver(hub: str, instance: str, url: str, model: str) -> Proc:
         "model.retries=0",
         "concurrency=4",
         "check_attempts=1",
+        *extra,
     ]
     args = [sys.executable, "-m", "triplebus.agents.solver"]
     for s in sets:
@@ -234,3 +237,32 @@ def test_swap_to_a_model_service_by_its_name(chat: ChatServer) -> None:
         finally:
             solver.stop()
             service.close()
+
+
+def test_a_swapped_model_survives_a_restart_of_the_role(chat: ChatServer, tmp_path: Any) -> None:
+    """Killed and started again with its config (which names the old model), the instance
+    resumes on the model the swap gave it; another instance's state is its own."""
+    chat.release("old-model")
+    port = free_port()
+    hub = f"tcp/127.0.0.1:{port}"
+    state = f"state_dir={tmp_path / 'state'}"
+    with Node(
+        NodeConfig(role="cli", ns=NS, bus=BusConfig(listen=[hub], connect=[]), heartbeat_s=0)
+    ) as node:
+        with _solver(hub, "solver-a", chat.url, "old-model", state) as first:
+            assert node.wait_for_peers("solver", 1, 30) == ["solver-a"]
+            swap = _cli(hub, "swap", "solver", "--model", "new-model", "--base-url", chat.url)
+            assert swap.returncode == 0, swap.stderr
+            first.popen.kill()  # a crash, not a clean stop
+            first.popen.wait(30)
+        deadline = time.monotonic() + 30
+        while node.peers("solver") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert node.peers("solver") == []
+        with _solver(hub, "solver-a", chat.url, "old-model", state) as again:
+            assert node.wait_for_peers("solver", 1, 30) == ["solver-a"]
+            assert "answered by new-model" in _ask(node, 1).code
+            assert "resuming the model a swap gave this instance" in "".join(again.stderr)
+        with _solver(hub, "solver-b", chat.url, "old-model", state):
+            assert node.wait_for_peers("solver", 1, 30) == ["solver-b"]
+            assert "answered by old-model" in _ask(node, 2).code

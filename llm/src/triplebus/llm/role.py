@@ -9,8 +9,10 @@ answers `RoleConfig` (hot swap) and `Drain` control messages.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from collections import OrderedDict
+from pathlib import Path
 
 import msgspec
 from triplebus.llm._client import ExchangeRecord, LLMClient
@@ -45,6 +47,9 @@ class LLMRoleConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         swap_endpoints: the endpoints a hot swap may point the role at besides those (and
             model services, which announce their endpoint on the bus); a swap elsewhere is
             refused and acknowledged with the reason. None: any endpoint.
+        state_dir: where the instance keeps the model a swap gave it, so that a restart
+            resumes on it (`<state_dir>/<ns>/<role>/<instance>.model.json`); "" keeps
+            nothing. `triplebus up` and the benchmarks set it inside their run directory.
     """
 
     node: NodeConfig
@@ -56,6 +61,7 @@ class LLMRoleConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     swap_endpoints: list[str] | None = None
     concurrency: int = 2
     prompt_version: str = "v1"
+    state_dir: str = ""
 
 
 class LLMRole:
@@ -79,8 +85,13 @@ class LLMRole:
         self._draining = False
         self._key_endpoints = cfg.key_endpoints or [cfg.model.base_url or DEFAULT_BASE_URL]
         self._swap_endpoints = cfg.swap_endpoints
+        self._state = (
+            Path(cfg.state_dir).expanduser() / node.ns / role / f"{node.instance}.model.json"
+            if cfg.state_dir
+            else None
+        )
         self.client = LLMClient(
-            self.resolve(cfg.model),
+            self.resolve(self._swapped_before() or cfg.model),
             role=role,
             on_exchange=self._publish_exchange,
             secrets=LLMSecrets(
@@ -139,6 +150,35 @@ class LLMRole:
             base_url=info.base_url,
             context_tokens=model.context_tokens or info.n_ctx,
         )
+
+    def _swapped_before(self) -> ModelConfig | None:
+        """The model a swap gave this instance before it restarted, if it kept one."""
+        if self._state is None or not self._state.is_file():
+            return None
+        try:
+            model = msgspec.json.decode(self._state.read_bytes(), type=ModelConfig)
+        except (OSError, msgspec.DecodeError) as exc:
+            log.warning("ignoring the swapped model in %s: %s", self._state, exc)
+            return None
+        try:
+            self._check_endpoint(model)  # the config may have been tightened since
+        except LLMConfigError as exc:
+            log.warning("not resuming the swapped model in %s: %s", self._state, exc)
+            return None
+        log.info("resuming the model a swap gave this instance: %s:%s (from %s)",
+                 model.backend, model.model, self._state)  # fmt: skip
+        return model
+
+    def _keep(self, model: ModelConfig) -> None:
+        if self._state is None:
+            return
+        try:
+            self._state.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self._state.with_suffix(".tmp")
+            tmp.write_bytes(msgspec.json.encode(model))
+            os.replace(tmp, self._state)  # whole or not at all, even if killed meanwhile
+        except OSError as exc:
+            log.warning("could not keep the swapped model in %s: %s", self._state, exc)
 
     def _check_endpoint(self, model: ModelConfig) -> None:
         """Refuse a swap to an endpoint this role's config does not allow (`swap_endpoints`).
@@ -210,6 +250,7 @@ class LLMRole:
                         log.info(
                             "swapped model %s -> %s", result.previous.model, result.current.model
                         )
+                        self._keep(model)  # as asked: a service is resolved again on restart
                     self._acks[msg.header.msg_id] = ack
                     while len(self._acks) > 64:
                         self._acks.popitem(last=False)

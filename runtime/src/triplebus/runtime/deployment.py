@@ -182,6 +182,8 @@ class Deployment:
             sets.append(f"output_dir={self.run_dir}")
         if role == "library":
             sets.append(f"data_dir={data / 'library'}")
+        if role in ("simplifier", "solver", "summarizer"):
+            sets.append(f"state_dir={data / 'state'}")  # a swapped model survives a restart
         return sets
 
     def start(self) -> None:
