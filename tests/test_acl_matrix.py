@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import subprocess
 import sys
 import time
@@ -37,6 +36,7 @@ from typing import Any
 import msgspec
 import pytest
 from busproc import Proc
+from netns import ROUTER_A, ROUTER_S, Hosts, three_hosts
 from triplebus.runtime import BusConfig, NodeConfig, load_config
 from triplebus.runtime.access import KINDS, NODE_ROLE, Operation, permits
 
@@ -45,7 +45,6 @@ pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parent.parent
 ACL_PROC = Path(__file__).with_name("acl_proc.py")
 NS = "t"
-ROUTER_A, ROLES, ROUTER_S, SIM = "198.18.1.1", "198.18.1.2", "198.18.2.1", "198.18.2.2"
 SECURE_PORT, PLAIN_PORT = 7447, 7448
 SERVING = (
     "supervisor",
@@ -81,46 +80,10 @@ SUB_KEY = {"rpc/**": "rpc", "llm/**": "llm", "triplebus/**": "all"}
 SUB_WANTS = {"rpc/**": {"rpc"}, "llm/**": {"llm"}, "triplebus/**": {"rpc", "llm", "status"}}
 
 
-def _ip(*args: str) -> None:
-    r = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20)
-    assert r.returncode == 0, f"ip {' '.join(args)}: {r.stderr}"
-
-
-@dataclass
-class Hosts:
-    router: str
-    roles: str
-    sim: str
-
-    def run(self, host: str, *cmd: str) -> list[str]:
-        return ["ip", "netns", "exec", host, *cmd]
-
-
 @pytest.fixture(scope="module")
 def hosts() -> Iterator[Hosts]:
-    assert os.geteuid() == 0, "the matrix needs network namespaces (root): run it as root"
-    tag = f"tb{os.getpid() % 100000}"
-    h = Hosts(f"{tag}r", f"{tag}a", f"{tag}s")
-    made: list[str] = []
-    try:
-        for ns in (h.router, h.roles, h.sim):
-            _ip("netns", "add", ns)
-            made.append(ns)
-            _ip("-n", ns, "link", "set", "lo", "up")
-        for host, near, far, suffix in ((h.roles, ROUTER_A, ROLES, "a"),
-                                        (h.sim, ROUTER_S, SIM, "s")):  # fmt: skip
-            r_end, h_end = f"{tag}r{suffix}", f"{tag}{suffix}r"
-            _ip("link", "add", r_end, "type", "veth", "peer", "name", h_end)
-            _ip("link", "set", r_end, "netns", h.router)
-            _ip("link", "set", h_end, "netns", host)
-            _ip("-n", h.router, "addr", "add", f"{near}/30", "dev", r_end)
-            _ip("-n", host, "addr", "add", f"{far}/30", "dev", h_end)
-            _ip("-n", h.router, "link", "set", r_end, "up")
-            _ip("-n", host, "link", "set", h_end, "up")
+    with three_hosts() as h:
         yield h
-    finally:
-        for ns in made:
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=20)
 
 
 @dataclass

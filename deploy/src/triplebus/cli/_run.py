@@ -180,14 +180,19 @@ def _summary(results: list[EpisodeResult], console: Any) -> None:
 
 def _up(args: argparse.Namespace) -> int:
     cfg = load_config(DeploymentConfig, args.config)
-    dep = Deployment(cfg, _backend_sets(args))
+    dep = Deployment(cfg, _backend_sets(args), host=args.host or "")
     stop = stop_on_signals()
     with dep.controller() as node:
         dep.start()
         try:
             dep.wait_ready(node)
+            where = (
+                f"host {args.host} via {', '.join(cfg.hosts[args.host].connect)}"
+                if cfg.hosts
+                else cfg.hub
+            )
             print(
-                f"triplebus up: {dep.expected()} on {cfg.hub} (ns {cfg.ns}); logs in {dep.log_dir}",
+                f"triplebus up: {dep.expected()} on {where} (ns {cfg.ns}); logs in {dep.log_dir}",
                 flush=True,
             )
             left: set[str] = set()
@@ -373,6 +378,12 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     p.add_argument("config", type=Path, help="deployment TOML")
     p.add_argument("--backend", action="append", metavar="[ROLE=]SPEC", help="as for demo")
+    p.add_argument(
+        "--host",
+        metavar="NAME",
+        help="of a deployment across hosts ([hosts] in the file): start this host's processes, "
+        "as clients of the router with their identities (see deploy/configs/multi-host.toml)",
+    )
     p.set_defaults(func=_up)
 
     p = sub.add_parser(

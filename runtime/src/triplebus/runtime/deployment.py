@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import IO, Any, Literal
 
 import msgspec
-from triplebus.runtime import DEFAULT_HUB, BusConfig, ConfigError, Node, NodeConfig
+from triplebus.runtime import DEFAULT_HUB, BusConfig, ConfigError, Node, NodeConfig, load_config
 from triplebus.runtime.errors import PeerLost, RemoteError
 from triplebus.schemas import EpisodeResult, TaskSubmission
 
@@ -36,6 +36,7 @@ __all__ = [
     "MODULES",
     "Deployment",
     "DeploymentConfig",
+    "HostSpec",
     "ProcSpec",
     "free_hub",
     "model_overrides",
@@ -65,12 +66,25 @@ _LAUNCH = "import importlib, sys; sys.exit(importlib.import_module(sys.argv[1]).
 
 
 class ProcSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """`count` instances of one role, with an optional config file and overrides."""
+    """`count` instances of one role, with an optional config file and overrides.
+
+    In a deployment across hosts, `host` says which host runs them and `identity` whose bus
+    identity they join with (default: the role's, `<pki_dir>/<role>.node.toml`).
+    """
 
     role: str
     count: int = 1
     config: str = ""
     set: list[str] = []
+    host: str = ""
+    identity: str = ""
+
+
+class HostSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One host of a deployment across hosts: the router endpoint(s) it dials (each host may
+    reach the router by another address)."""
+
+    connect: list[str]
 
 
 def _default_procs() -> list[ProcSpec]:
@@ -84,7 +98,15 @@ def _default_procs() -> list[ProcSpec]:
 
 
 class DeploymentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """A whole deployment on one machine (`triplebus up CONFIG.toml`)."""
+    """A whole deployment (`triplebus up CONFIG.toml`): on one machine, or across hosts.
+
+    On one machine the processes meet at `hub` as peers (or, with the recording-router
+    topology, at the recorder). With `hosts`, the file describes a deployment across
+    machines: every process names its `host`, joins as a client of the secure router with its
+    identity from `pki_dir` (what `triplebus certs` made), and `triplebus up CONFIG --host
+    NAME` starts one host's part. `run_dir` and `pki_dir` must then be absolute paths, so a
+    service manager starts it the same from any working directory.
+    """
 
     ns: str = "default"
     hub: str = DEFAULT_HUB
@@ -92,8 +114,26 @@ class DeploymentConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     processes: list[ProcSpec] = msgspec.field(default_factory=_default_procs)
     ready_timeout_s: float = 120.0
     topology: Literal["peers", "recording-router"] = "peers"
+    pki_dir: str = ""
+    hosts: dict[str, HostSpec] = {}
 
     def __post_init__(self) -> None:
+        if self.hosts:
+            if not self.pki_dir or not Path(self.pki_dir).is_absolute():
+                raise ValueError(f"a deployment across hosts needs an absolute pki_dir, got "
+                                 f"{self.pki_dir!r}")  # fmt: skip
+            if not Path(self.run_dir).is_absolute():
+                raise ValueError(f"a deployment across hosts needs an absolute run_dir, got "
+                                 f"{self.run_dir!r}")  # fmt: skip
+            if self.topology != "peers":
+                raise ValueError("a deployment across hosts routes through its router: "
+                                 "leave topology unset")  # fmt: skip
+            for p in self.processes:
+                if p.host not in self.hosts:
+                    raise ValueError(f"process {p.role!r}: host {p.host!r} is not one of "
+                                     f"{sorted(self.hosts)}")  # fmt: skip
+        elif any(p.host for p in self.processes):
+            raise ValueError("processes name hosts but the deployment has no [hosts] table")
         if self.topology == "recording-router":
             recorders = sum(p.count for p in self.processes if p.role == "recorder")
             if recorders != 1:
@@ -145,9 +185,22 @@ class Deployment:
     """Processes of one deployment; `stop()` (or leaving the `with`) ends all of them."""
 
     def __init__(
-        self, cfg: DeploymentConfig, extra_sets: dict[str, list[str]] | None = None
+        self,
+        cfg: DeploymentConfig,
+        extra_sets: dict[str, list[str]] | None = None,
+        *,
+        host: str = "",
     ) -> None:
+        """
+        Args:
+            host: of a deployment across hosts, the host whose processes this one runs.
+
+        Raises:
+            ConfigError: an unknown role or host, a host missing or given when it has no
+                meaning, or an identity without its node file in `pki_dir`.
+        """
         self.cfg = cfg
+        self.host = host
         self.run_dir = Path(cfg.run_dir)
         self.log_dir = self.run_dir / "logs"
         self.extra_sets = extra_sets or {}
@@ -157,14 +210,40 @@ class Deployment:
                 raise ConfigError(
                     f"$.processes: unknown role {spec.role!r}; roles: {sorted(MODULES)}"
                 )
+        if cfg.hosts and host not in cfg.hosts:
+            raise ConfigError(
+                f"this deployment spans hosts {', '.join(sorted(cfg.hosts))}: start each one's "
+                f"part with --host NAME" + (f" (not {host!r})" if host else "")
+            )
+        if host and not cfg.hosts:
+            raise ConfigError(f"--host {host!r}: the deployment has no [hosts] table")
+        self.specs = [p for p in cfg.processes if not cfg.hosts or p.host == host]
+        self._bus: dict[str, str] = {}  # identity -> its [bus] table as JSON, with this host's
+        for spec in self.specs if cfg.hosts else []:
+            name = spec.identity or spec.role
+            self._bus[name] = self._identity_bus(name)
+
+    def _identity_bus(self, name: str) -> str:
+        node_file = Path(self.cfg.pki_dir) / f"{name}.node.toml"
+        try:
+            bus = load_config(NodeConfig, node_file).bus
+        except ConfigError as exc:
+            raise ConfigError(
+                f"identity {name!r}: {exc} (make it with `triplebus certs {self.cfg.pki_dir}` "
+                "and copy this host's identities there)"
+            ) from exc
+        bus = msgspec.structs.replace(bus, connect=list(self.cfg.hosts[self.host].connect))
+        return msgspec.json.encode(bus).decode()
 
     @property
     def _routed(self) -> bool:
         return self.cfg.topology == "recording-router"
 
-    def _role_sets(self, role: str, index: int) -> list[str]:
+    def _role_sets(self, role: str, index: int, identity: str = "") -> list[str]:
         hub = json.dumps([self.cfg.hub])
-        if not self._routed:
+        if self.cfg.hosts:
+            bus = [f"node.bus={self._bus[identity or role]}"]
+        elif not self._routed:
             bus = [f"node.bus.connect={hub}"]
         elif role == "recorder":
             bus = ["node.bus.mode=router", f"node.bus.listen={hub}", "node.bus.connect=[]"]
@@ -190,10 +269,23 @@ class Deployment:
         """Spawn every process (logs under `<run_dir>/logs/`); with the recording-router
         topology, all but the recorder, which `controller()` has started."""
         started = {name for name, _, _ in self.procs}
+        for spec, i in self._instances():
+            if f"{spec.role}-{i}" not in started:
+                self._spawn(spec, i)
+
+    def _instances(self) -> list[tuple[ProcSpec, int]]:
+        """Each process this host runs, with its index. Across hosts the index counts over
+        the whole deployment, so that `sim-0` on one host and `sim-1` on another never
+        collide."""
+        out: list[tuple[ProcSpec, int]] = []
+        seen: dict[str, int] = {}
         for spec in self.cfg.processes:
-            for i in range(spec.count):
-                if f"{spec.role}-{i}" not in started:
-                    self._spawn(spec, i)
+            for _ in range(spec.count):
+                i = seen.get(spec.role, 0)
+                seen[spec.role] = i + 1
+                if spec in self.specs:
+                    out.append((spec, i))
+        return out
 
     def _spawn(self, spec: ProcSpec, index: int) -> subprocess.Popen[bytes]:
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -201,7 +293,7 @@ class Deployment:
         if spec.config:
             args += ["--config", spec.config]
         for s in [
-            *self._role_sets(spec.role, index),
+            *self._role_sets(spec.role, index, spec.identity),
             *spec.set,
             *self.extra_sets.get(spec.role, []),
         ]:
@@ -220,8 +312,9 @@ class Deployment:
         return proc
 
     def expected(self) -> dict[str, int]:
+        """Instances per role that this host runs (on one machine: all of them)."""
         out: dict[str, int] = {}
-        for spec in self.cfg.processes:
+        for spec in self.specs:
             out[spec.role] = out.get(spec.role, 0) + spec.count
         return out
 
@@ -245,7 +338,7 @@ class Deployment:
                 on_progress(sum(min(have[r], want[r]) for r in want), sum(want.values()))
             missing = {r: want[r] - have[r] for r in want if have[r] < want[r]}
             if not missing:
-                if "recorder" in want:
+                if "recorder" in want and not self.cfg.hosts:  # across hosts all is routed
                     self._wait_recorder_links(node, want, deadline)
                 return
             if time.monotonic() > deadline:
@@ -344,7 +437,14 @@ class Deployment:
         Raises:
             RuntimeError: the recorder exited, or did not listen within `ready_timeout_s`.
         """
-        if not self._routed:
+        if self.cfg.hosts:
+            # A client of the router with one of this host's identities: it only watches
+            # liveliness, which every identity may (it declares no token of its own).
+            if not self.specs:
+                raise ConfigError(f"host {self.host!r} runs no process")
+            name = self.specs[0].identity or self.specs[0].role
+            bus = msgspec.json.decode(self._bus[name], type=BusConfig)
+        elif not self._routed:
             bus = BusConfig(listen=[self.cfg.hub], connect=[])
         else:
             spec = next(p for p in self.cfg.processes if p.role == "recorder")
