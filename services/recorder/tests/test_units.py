@@ -36,6 +36,7 @@ from triplebus.services.recorder import (
     read_messages,
     recover,
 )
+from triplebus.services.recorder._inspect import inspect_log
 
 
 def _event(seq: int, sender: str = "s") -> bytes:
@@ -215,3 +216,38 @@ def test_a_reported_unsent_request_is_not_a_gap(tmp_path: Path) -> None:
     meta = reader.meta(GAPS_METADATA) or {}
     assert meta["missing_total"] == "1"  # seq 6: really lost; seq 3 was never sent
     assert "unsent=1" in meta["sender.s"] and "missing=1" in meta["sender.s"]
+
+
+def test_what_a_reconnected_sender_says_it_may_have_lost_is_explained_not_missing(
+    tmp_path: Path,
+) -> None:
+    """A node cut off the bus publishes `reconnected` with the numbers that may be lost:
+    those the log misses count as explained; a gap outside the range stays missing. The file
+    and `inspect`'s own count from the headers agree, and `inspect` lists the fault."""
+    key = topics.event(NS, "cli", "s").key
+    back = msgspec.json.encode(
+        Event(
+            header=Header(msg_id="s/9", sender="s", sent_ns=time.time_ns(), seq=9),
+            level="warning",
+            kind="reconnected",
+            message="reconnected after 15.2 s without a link to the bus",
+            detail={"down_s": 15.2, "lost_seq_from": 4, "lost_seq_to": 8},
+        )
+    )
+    with Recorder(_cfg(tmp_path)) as rec:
+        for payload in (_event(1), _event(3), _event(4), back, _event(10)):
+            rec.submit(key, payload, time.time_ns())
+    (f,) = rec.files
+    reader = LogReader(f)
+    assert len(list(reader.messages())) == 5  # the metadata is read on the way
+    meta = reader.meta(GAPS_METADATA) or {}
+    assert meta["missing_total"] == "1" and meta["explained_total"] == "4"  # 2 lost; 5-8 told
+    assert "explained=4" in meta["sender.s"]
+    tracker = GapTracker()
+    for seq in (1, 3, 4):
+        tracker.observe("s", seq)
+    tracker.observe("s", 9)
+    assert tracker.observe_explained("s", 4, 8) == 4
+    assert tracker.report()["senders"]["s"]["ranges"] == [[2, 2]]
+    summary = inspect_log(f)
+    assert any("s reconnected: reconnected after 15.2 s" in line for line in summary.faults)

@@ -273,6 +273,81 @@ class _Scheduler:
                 t.join()
 
 
+class _LinkWatch:
+    """Whether this node has a link to the bus (a router, or another peer), checked on each
+    heartbeat; each change is logged and published as an `Event` (`disconnected`, then
+    `reconnected`), so a deployment's log says when a process was cut off.
+
+    What the node published while it had no link is lost. The cut is noticed only when Zenoh
+    closes the link (after the lease, without traffic), so the `reconnected` event names the
+    sequence numbers that may be lost: from the first one used within `window_s` (the lease
+    and a heartbeat) before the cut was noticed, to the one before the event's own. A
+    recorder counts those gaps as explained, not missing.
+    """
+
+    def __init__(self, node: Node, window_s: float) -> None:
+        self.node = node
+        self.window_s = window_s
+        self.linked_once = False
+        self.down_at: float | None = None  # monotonic time the cut was noticed
+        self.lost_from = 0
+        self.history: deque[tuple[float, int]] = deque(maxlen=4096)  # (time, seq) per beat
+
+    def _linked(self) -> bool:
+        info = self.node._session.info
+        return any(True for _ in info.routers_zid()) or any(True for _ in info.peers_zid())
+
+    def check(self, seq: int) -> None:
+        now = time.monotonic()
+        linked = self._linked()
+        if linked and self.down_at is None:
+            self.linked_once = True
+            self.history.append((now, seq))
+            while self.history and self.history[0][0] < now - 4 * self.window_s:
+                self.history.popleft()
+        elif not linked and self.linked_once and self.down_at is None:
+            self.down_at = now
+            recent = [q for t, q in self.history if t >= now - self.window_s]
+            self.lost_from = recent[0] if recent else seq
+            log.warning(
+                "%s/%s: no link to the bus any more (router or peer); what it publishes is "
+                "lost until it reconnects",
+                self.node.role,
+                self.node.instance,
+            )
+            self.node.report("disconnected", "no link to the bus (router or peer)")
+        elif linked and self.down_at is not None:
+            down_s = now - self.down_at
+            self.down_at = None
+            header = self.node.header()
+            log.warning(
+                "%s/%s: reconnected to the bus after %.1f s without a link; messages %d..%d "
+                "may be lost",
+                self.node.role,
+                self.node.instance,
+                down_s,
+                self.lost_from,
+                header.seq - 1,
+            )
+            self.node.publish(
+                self.node._event_topic,
+                Event(
+                    header=header,
+                    level="warning",
+                    kind="reconnected",
+                    message=f"reconnected after {down_s:.1f} s without a link to the bus "
+                    f"(noticed about {self.window_s:.0f} s after the cut)",
+                    detail={
+                        "down_s": round(down_s, 3),
+                        "lost_seq_from": self.lost_from,
+                        "lost_seq_to": header.seq - 1,
+                    },
+                ),
+            )
+            self.history.clear()
+            self.history.append((now, seq))
+
+
 class Node:
     """A process on the bus: typed pub/sub, request/reply, liveliness, heartbeat.
 
@@ -642,7 +717,14 @@ class Node:
         alive = sample.kind == zenoh.SampleKind.PUT
         self._peers.update(role, instance, alive)
         if not alive:
-            self._pending.fail_instance(role, instance, lambda: PeerLost(role, instance, "request"))
+            lost = self._pending.fail_instance(
+                role, instance, lambda: PeerLost(role, instance, "request")
+            )
+            if self.config.heartbeat_s > 0 or lost:  # a long-lived process's log says so
+                log.warning("%s/%s left the bus%s", role, instance,
+                            f" with {lost} request(s) of ours pending" if lost else "")  # fmt: skip
+        elif self.config.heartbeat_s > 0:
+            log.info("%s/%s is on the bus", role, instance)
 
     def peers(self, role: str) -> list[str]:
         """Live instances of a role (as seen through liveliness)."""
@@ -819,9 +901,7 @@ class Node:
                 send=send,
                 pending=self._pending,
                 peers=self._peers,
-                on_failover=lambda inst, why: self.report(
-                    "failover", f"{role}/{inst} {why} on {rid}; trying another", "info"
-                ),
+                on_failover=lambda inst, why: self._failover(role, inst, why, rid),
             )
         except NoPeer:
             if not sent:
@@ -836,6 +916,11 @@ class Node:
                 )
             raise
 
+    def _failover(self, role: str, inst: str, why: str, rid: str) -> None:
+        log.warning("%s/%s %s on request %s: trying another instance", role, inst, why, rid)
+        self.report("failover", f"{role}/{inst} {why} on {rid}; trying another", "info",
+                    role=role, instance=inst, request=rid)  # fmt: skip
+
     def _pick(self, role: str, tried: set[str], peer_wait: float) -> str:
         inst = self._peers.pick(role, tried, timeout=peer_wait)
         if inst is None:
@@ -848,15 +933,18 @@ class Node:
         topic = topics.status(self.ns, self.role, self.instance)
         import zenoh
 
+        links = _LinkWatch(self, self.config.bus.lease_ms / 1000 + self.config.heartbeat_s)
         while not self._stop.wait(self.config.heartbeat_s):
             if self._state == "starting":
                 continue
             s = self.stats
+            header = self.header()
             try:
+                links.check(header.seq)
                 self.publish(
                     topic,
                     Status(
-                        header=self.header(),
+                        header=header,
                         role=self.role,
                         instance=self.instance,
                         state=self._state,  # type: ignore[arg-type]

@@ -16,7 +16,9 @@ class SenderGaps(msgspec.Struct, kw_only=True):
 
     `missing` counts sequence numbers between the first and last seen that never arrived
     (late arrivals fill their gap again); `ranges` lists them as inclusive [lo, hi] pairs
-    while there are few. `first` > 1 means the log starts after the sender did.
+    while there are few. `first` > 1 means the log starts after the sender did. `explained`
+    counts those the sender itself said may be lost (its `reconnected` event after a time
+    without a link to the bus): not missing, accounted for.
     """
 
     first: int
@@ -26,6 +28,7 @@ class SenderGaps(msgspec.Struct, kw_only=True):
     duplicates: int = 0
     reordered: int = 0
     unsent: int = 0
+    explained: int = 0
     ranges: list[list[int]] = []
     ranges_truncated: bool = False
 
@@ -83,6 +86,29 @@ class GapTracker:
         s.received -= 1
         s.unsent += 1
 
+    def observe_explained(self, sender: str, lo: int, hi: int) -> int:
+        """`sender` says its numbers `lo`..`hi` may be lost (it was cut off the bus): those
+        of them that are missing now count as `explained`. Returns how many."""
+        s = self._senders.get(sender)
+        if s is None or hi < lo:
+            return 0
+        kept: list[list[int]] = []
+        n = 0
+        for a, b in s.ranges:
+            x, y = max(a, lo), min(b, hi)
+            if x > y:
+                kept.append([a, b])
+                continue
+            n += y - x + 1
+            if a < x:
+                kept.append([a, x - 1])
+            if y < b:
+                kept.append([y + 1, b])
+        s.ranges = kept
+        s.missing -= n
+        s.explained += n
+        return n
+
     @staticmethod
     def _add_gap(s: SenderGaps, lo: int, hi: int) -> None:
         s.missing += hi - lo + 1
@@ -122,6 +148,7 @@ class GapTracker:
         return {
             "complete": self.missing_total == 0,
             "missing_total": self.missing_total,
+            "explained_total": sum(s.explained for s in self._senders.values()),
             "senders": senders,
         }
 
@@ -130,11 +157,13 @@ class GapTracker:
         out = {
             "complete": "true" if self.missing_total == 0 else "false",
             "missing_total": str(self.missing_total),
+            "explained_total": str(sum(s.explained for s in self._senders.values())),
             "senders": str(len(self._senders)),
         }
         for name, s in sorted(self._senders.items()):
             out[f"sender.{name}"] = (
                 f"first={s.first} last={s.last} received={s.received} missing={s.missing}"
                 f" duplicates={s.duplicates} reordered={s.reordered} unsent={s.unsent}"
+                f" explained={s.explained}"
             )
         return out

@@ -21,6 +21,7 @@ import msgspec
 from triplebus.schemas import (
     CameraFrame,
     EpisodeResult,
+    Event,
     ExecuteRequest,
     ExecuteResult,
     LibraryUpdate,
@@ -36,11 +37,17 @@ from triplebus.schemas import (
 )
 from triplebus.schemas import Message as WireMessage
 from triplebus.services.recorder._gaps import GapTracker
-from triplebus.services.recorder._log import parse_header
+from triplebus.services.recorder._log import account, parse_header
 from triplebus.services.recorder._meta import GAPS_METADATA, INFO_METADATA, is_meta_topic
 from triplebus.services.recorder._read import LogReader, _decoder
 
+FAULT_EVENTS = frozenset(
+    {"disconnected", "reconnected", "failover", "episode_retried", "foreign_reply", "swap_failed"}
+)
+"""Event kinds `inspect` lists as faults: what went wrong on the bus, and how it was met."""
+
 __all__ = [
+    "FAULT_EVENTS",
     "ChannelInfo",
     "EpisodeTimeline",
     "Frame",
@@ -105,6 +112,8 @@ class LogSummary(msgspec.Struct, kw_only=True):
     channels: list[ChannelInfo] = []
     nodes: list[str] = []
     peer_events: list[str] = []
+    # Disconnects, reconnects, failovers, retried episodes and refused replies, in log order.
+    faults: list[str] = []
     episodes: list[EpisodeTimeline] = []
     gaps: dict[str, Any] = {}
     gaps_source: str = ""
@@ -228,6 +237,7 @@ def inspect_log(path: str | Path, *, max_frames: int = 12) -> LogSummary:
     sent: dict[str, int] = {}  # msg_id -> sent_ns, for request -> reply latencies
     senders: set[str] = set()
     peer_events: list[str] = []
+    faults: list[str] = []
     per_episode: dict[str, list[WireMessage]] = {}
     gaps = GapTracker()
     undecodable = 0
@@ -266,6 +276,10 @@ def inspect_log(path: str | Path, *, max_frames: int = 12) -> LogSummary:
             undecodable += 1
             continue
         sent[msg.header.msg_id] = msg.header.sent_ns
+        if isinstance(msg, Event):
+            account(gaps, msg.header.sender, msg)
+            if msg.kind in FAULT_EVENTS:
+                faults.append(f"{_ts(m.log_ns)} {msg.header.sender} {msg.kind}: {msg.message}")
         if isinstance(msg, CameraFrame) and len(frames) < max_frames:
             try:
                 png = encode_png(msg.rgb, msg.camera.width, msg.camera.height)
@@ -287,6 +301,7 @@ def inspect_log(path: str | Path, *, max_frames: int = 12) -> LogSummary:
     s.channels = sorted(channels.values(), key=lambda c: c.topic)
     s.nodes = sorted(senders)
     s.peer_events = peer_events
+    s.faults = faults
     s.undecodable = undecodable
     s.frames = frames
     s.info = reader.meta(INFO_METADATA) or {}
@@ -382,6 +397,10 @@ def render_terminal(s: LogSummary, console: Any = None) -> None:
         t.add_row(c.topic, c.schema, str(c.messages), str(c.bytes))
     con.print(t)
     con.print(f"nodes seen: {', '.join(s.nodes) or '-'}")
+    if s.faults:
+        con.print(f"[yellow]faults ({len(s.faults)}):[/yellow]")
+        for line in s.faults:
+            con.print(f"  {escape(line)}")
     if s.undecodable:
         con.print(
             f"[yellow]{s.undecodable} payload(s) did not decode as their topic's type[/yellow]"
@@ -458,6 +477,8 @@ def render_html(s: LogSummary) -> str:
         )
     out.append("</table>")
     out.append(f"<h2>Nodes</h2><p>{e(', '.join(s.nodes) or '-')}</p>")
+    if s.faults:
+        out.append(f"<h2>Faults</h2><pre>{e(chr(10).join(s.faults))}</pre>")
     if s.peer_events:
         out.append(
             f"<details><summary>{len(s.peer_events)} liveliness events</summary><pre>"

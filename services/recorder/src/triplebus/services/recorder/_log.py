@@ -34,7 +34,7 @@ from triplebus.services.recorder._meta import (
     peer_event_schema,
 )
 
-__all__ = ["LIBRARY", "McapLog", "parse_header"]
+__all__ = ["LIBRARY", "McapLog", "account", "parse_header"]
 
 LIBRARY = "triplebus-recorder/0.1"
 _UINT32 = 0xFFFFFFFF
@@ -220,8 +220,8 @@ class McapLog:
         else:
             sender, publish_ns, seq = h
             self.gaps.observe(sender, seq)
-            if "/event/" in key and b'"unsent"' in payload:
-                self._unsent(sender, payload)
+            if "/event/" in key and (b'"unsent"' in payload or b'"reconnected"' in payload):
+                self._accounted(sender, payload)
         self._writer.add_message(
             channel_id=cid,
             log_time=log_ns,
@@ -234,16 +234,15 @@ class McapLog:
         if _FRAME_TAG in payload[:32]:
             self._image(key, payload, log_ns, publish_ns, seq)
 
-    def _unsent(self, sender: str, payload: bytes) -> None:
-        """A node's report of a sequence number it used but never published (a request with
-        no instance to send it to): the gap it leaves is accounted for, not counted lost."""
+    def _accounted(self, sender: str, payload: bytes) -> None:
+        """A node's report of sequence numbers that left a gap for a known reason: one it
+        used but never published (`unsent`: a request with no instance to send it to), or
+        those it published while cut off the bus (`reconnected`). Accounted for, not lost."""
         try:
             ev = _event_decoder.decode(payload)
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
-        seq = ev.detail.get("seq")
-        if ev.kind == "unsent" and isinstance(seq, int):
-            self.gaps.observe_unsent(sender, seq)
+        account(self.gaps, sender, ev)
 
     def _image(self, key: str, payload: bytes, log_ns: int, publish_ns: int, seq: int) -> None:
         """Also write a `CameraFrame` as `foxglove.RawImage` on the recorder's image channel."""
@@ -349,3 +348,14 @@ class McapLog:
         self._stream.flush()
         if self._owns_stream:
             self._stream.close()
+
+
+def account(gaps: GapTracker, sender: str, ev: Event) -> None:
+    """Apply an event's account of `sender`'s gaps (see `McapLog._accounted`)."""
+    d = ev.detail
+    if ev.kind == "unsent" and isinstance(d.get("seq"), int):
+        gaps.observe_unsent(sender, d["seq"])
+    elif ev.kind == "reconnected":
+        lo, hi = d.get("lost_seq_from"), d.get("lost_seq_to")
+        if isinstance(lo, int) and isinstance(hi, int):
+            gaps.observe_explained(sender, lo, hi)
