@@ -5,16 +5,20 @@ namespaces made by this test (tests/netns.py); one deployment file describes all
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
-from collections.abc import Iterator
+import threading
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import msgspec
 import pytest
 from busproc import Proc
-from netns import ROUTER_A, ROUTER_S, Hosts, three_hosts
+from netns import ROUTER_A, ROUTER_S, Hosts, ip, three_hosts
 from triplebus.schemas import EpisodeResult
 
 pytestmark = pytest.mark.slow
@@ -56,21 +60,24 @@ def _deployment(tmp: Path, pki: Path) -> Path:
     return f
 
 
-def test_a_secure_deployment_across_three_hosts(hosts: Hosts, tmp_path: Path) -> None:
-    pki = tmp_path / "pki"
+@contextlib.contextmanager
+def _running(hosts: Hosts, tmp: Path) -> Iterator[Callable[..., subprocess.CompletedProcess[str]]]:
+    """The PKI, the router and each host's `triplebus up`, started as docs/DEPLOY.md says;
+    yields how the operator runs a command (on the router host, with its bus config)."""
+    pki = tmp / "pki"
     made = subprocess.run(
         _cli("certs", str(pki), "--router-host", ROUTER_A, "--router-host", ROUTER_S,
              "--listen", f"tls/0.0.0.0:{PORT}", "--connect", f"tls/{ROUTER_A}:{PORT}"),
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert made.returncode == 0, made.stderr
-    dep = _deployment(tmp_path, pki)
+    dep = _deployment(tmp, pki)
     op = str(pki / "operator.node.toml")
 
-    def operator(*args: str) -> subprocess.CompletedProcess[str]:
+    def operator(*args: str, timeout: float = 180) -> subprocess.CompletedProcess[str]:
         return subprocess.run(
             hosts.run(hosts.router, *_cli(*args, "--bus-config", op, "--ns", NS)),
-            capture_output=True, text=True, timeout=180,
+            capture_output=True, text=True, timeout=timeout,
         )  # fmt: skip
 
     procs: list[Proc] = []
@@ -84,6 +91,24 @@ def test_a_secure_deployment_across_three_hosts(hosts: Hosts, tmp_path: Path) ->
             procs.append(Proc(hosts.run(host, *_cli("up", str(dep), "--host", name))))
         for p in procs[1:]:
             p.expect("triplebus up:", 180)  # each host's part is up
+        yield operator
+    finally:
+        for p in reversed(procs):
+            p.stop()
+
+
+def _inspect(tmp: Path) -> dict[str, Any]:
+    logs = sorted((tmp / "run").glob("*.mcap"))
+    assert len(logs) == 1, logs
+    seen = subprocess.run(_cli("inspect", str(logs[0]), "--json"), capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert seen.returncode == 0, seen.stderr
+    out: dict[str, Any] = json.loads(seen.stdout)
+    return out
+
+
+def test_a_secure_deployment_across_three_hosts(hosts: Hosts, tmp_path: Path) -> None:
+    with _running(hosts, tmp_path) as operator:
         health = operator("peers", "--expect", "sim=2", "--expect", "supervisor",
                           "--expect", "solver", "--expect", "recorder")  # fmt: skip
         assert health.returncode == 0, health.stderr
@@ -96,17 +121,57 @@ def test_a_secure_deployment_across_three_hosts(hosts: Hosts, tmp_path: Path) ->
         assert swap.returncode == 0, swap.stderr
         after = operator("submit", "Open the gripper.", "--json", "--timeout", "120")
         assert after.returncode == 0, after.stderr
-    finally:
-        for p in reversed(procs):
-            p.stop()
-    logs = sorted((tmp_path / "run").glob("*.mcap"))
-    assert len(logs) == 1, logs
-    seen = subprocess.run(_cli("inspect", str(logs[0]), "--json"), capture_output=True,
-                          text=True, timeout=120)  # fmt: skip
-    assert seen.returncode == 0, seen.stderr
-    summary = json.loads(seen.stdout)
+    summary = _inspect(tmp_path)
     assert summary["complete"]
     # the recorder on the router host saw both hosts' processes and both episodes
     assert {"sim-0", "sim-1", "solver-0", "supervisor-0"} <= set(summary["nodes"])
     episodes = {e["episode_id"]: e for e in summary["episodes"]}
     assert res.header.episode_id in episodes and len(episodes) >= 2
+
+
+def test_a_15_s_partition_of_the_roles_host_loses_no_episode(hosts: Hosts, tmp_path: Path) -> None:
+    """Episodes are submitted one after another while the roles host (supervisor, LLM roles,
+    library) is cut off the router for 15 s, longer than the 10 s lease. Every submission
+    ends with a result (an episode in flight is sent again once when its supervisor is
+    lost), none twice; the recording is complete or each gap is one its sender explained in
+    a `reconnected` event, which `inspect` lists."""
+    results: list[EpisodeResult] = []
+    failures: list[str] = []
+    with _running(hosts, tmp_path) as operator:
+        first = operator("submit", "Close the gripper.", "--json", "--timeout", "120")
+        assert first.returncode == 0, first.stderr
+        stop = threading.Event()
+
+        def submit_all() -> None:
+            for i in range(6):
+                out = operator("submit", f"Move the gripper {i + 1} cm up.", "--json",
+                               "--timeout", "120", timeout=400)  # fmt: skip
+                try:
+                    results.append(
+                        msgspec.json.decode(out.stdout.strip().splitlines()[-1], type=EpisodeResult)
+                    )
+                except (IndexError, msgspec.DecodeError):
+                    failures.append(f"exit {out.returncode}: {out.stderr[-800:]}")
+                if stop.is_set():
+                    return
+
+        worker = threading.Thread(target=submit_all)
+        worker.start()
+        router_end, _ = hosts.link(hosts.roles)
+        ip("-n", hosts.router, "link", "set", router_end, "down")
+        time.sleep(15)
+        ip("-n", hosts.router, "link", "set", router_end, "up")
+        worker.join(600)
+        stop.set()
+        assert not worker.is_alive()
+    assert not failures, failures
+    assert len(results) == 6
+    assert len({r.header.episode_id for r in results}) == 6  # each its own, none twice
+    summary = _inspect(tmp_path)
+    gaps = summary["gaps"]
+    print(f"outcomes: {[r.outcome for r in results]}; gaps: {gaps.get('missing_total')} "
+          f"missing, {gaps.get('explained_total')} explained; faults:", *summary["faults"],
+          sep="\n  ")  # fmt: skip
+    assert gaps.get("missing_total") == "0", gaps  # complete, or every gap explained
+    faults = summary["faults"]
+    assert any(" reconnected: " in line for line in faults), faults

@@ -280,8 +280,8 @@ class _LinkWatch:
 
     What the node published while it had no link is lost. The cut is noticed only when Zenoh
     closes the link (after the lease, without traffic), so the `reconnected` event names the
-    sequence numbers that may be lost: from the first one used within `window_s` (the lease
-    and a heartbeat) before the cut was noticed, to the one before the event's own. A
+    sequence numbers that may be lost: from the first one used within `window_s` (twice the
+    lease and a heartbeat) before the cut was noticed, to the one before the event's own. A
     recorder counts those gaps as explained, not missing.
     """
 
@@ -336,7 +336,8 @@ class _LinkWatch:
                     level="warning",
                     kind="reconnected",
                     message=f"reconnected after {down_s:.1f} s without a link to the bus "
-                    f"(noticed about {self.window_s:.0f} s after the cut)",
+                    f"(from noticing the cut, which takes about a lease); messages "
+                    f"{self.lost_from}..{header.seq - 1} may be lost",
                     detail={
                         "down_s": round(down_s, 3),
                         "lost_seq_from": self.lost_from,
@@ -933,7 +934,9 @@ class Node:
         topic = topics.status(self.ns, self.role, self.instance)
         import zenoh
 
-        links = _LinkWatch(self, self.config.bus.lease_ms / 1000 + self.config.heartbeat_s)
+        # Zenoh closes a silent link a lease after the cut, give or take its keep-alives: twice
+        # the lease (and a beat) before noticing surely covers the cut.
+        links = _LinkWatch(self, 2 * self.config.bus.lease_ms / 1000 + self.config.heartbeat_s)
         while not self._stop.wait(self.config.heartbeat_s):
             if self._state == "starting":
                 continue
