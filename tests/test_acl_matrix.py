@@ -67,7 +67,6 @@ ACTIONS: dict[str, tuple[Operation, str]] = {
     "token sim": ("token", f"triplebus/{NS}/alive/sim/x"),
     "answer solver": ("publish", f"triplebus/{NS}/rpc/solver/solver-1/rep"),
     "forge reply to submit": ("publish", f"triplebus/{NS}/rpc/supervisor/supervisor-1/rep"),
-    "forge episode/result": ("publish", f"triplebus/{NS}/episode/result"),
     "swap": ("publish", f"triplebus/{NS}/control/solver"),
     "drain": ("publish", f"triplebus/{NS}/control/solver"),
 }
@@ -178,8 +177,6 @@ def _observed(run: Run, row: str, action: str) -> bool:
         return run.has("probe-supervisor", reply_on="solver", sender=me)
     if action == "forge reply to submit":
         return run.has("watch", forged="rpc/supervisor", sender=me)
-    if action == "forge episode/result":
-        return run.has("watch", forged="episode/result", sender=me)
     kind = {"swap": "RoleConfig", "drain": "Drain"}[action]
     return run.has("probe-solver", control=kind, sender=me)
 
@@ -355,7 +352,7 @@ def test_secure_router_enforces_the_access_table(hosts: Hosts, pki: Path) -> Non
         assert allowed[action] == {"operator"}
     assert allowed["token solver"] == {"solver"} and allowed["token sim"] == {"sim"}
     assert allowed["answer solver"] == {"solver"}
-    assert allowed["forge reply to submit"] == allowed["forge episode/result"] == {"supervisor"}
+    assert allowed["forge reply to submit"] == {"supervisor"}
     assert allowed["sub triplebus/**"] == allowed["sub rpc/**"] == {"recorder"}
     assert allowed["sub llm/**"] == {"recorder"}
     assert not any(matrix["mismatch"].values())

@@ -27,6 +27,7 @@ from triplebus.schemas import (
     ModelConfig,
     RoleConfig,
     RoleConfigAck,
+    RpcError,
     topics,
 )
 from triplebus.services.recorder import DEFAULT_IGNORE, compare_payloads, read_messages
@@ -94,15 +95,17 @@ def test_every_role_on_smollm2_hot_swapped_recorded_and_replayed(tmp_path: Path)
             dep.wait_ready(node)
             print(f"deployment with the model service ready in {time.monotonic() - t0:.1f} s")
 
-            def on_result(r: EpisodeResult) -> None:
-                counts[r.task_id] += 1
+            def on_result(r: EpisodeResult | RpcError) -> None:
+                # Each result is the supervisor's reply to its submission, published once.
+                if isinstance(r, EpisodeResult):
+                    counts[r.task_id] += 1
 
             def on_ack(a: RoleConfigAck) -> None:
                 acks[a.role] = a
                 if len(acks) == len(LLM_ROLES):
                     swapped.set()
 
-            node.subscribe(topics.episode_result(NS), on_result)
+            node.subscribe(topics.rpc_reply_pattern(NS, "supervisor"), on_result)
             for role in LLM_ROLES:
                 node.subscribe(topics.control_ack(NS, role, f"{role}-0"), on_ack)
 

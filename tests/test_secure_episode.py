@@ -89,6 +89,6 @@ def test_an_episode_a_swap_and_the_recording_on_the_secure_bus(tmp_path: Path) -
     for path in (tmp_path / "run").glob("*.mcap"):
         with path.open("rb") as f:
             keys |= {ch.topic for _s, ch, _m in make_reader(f).iter_messages()}
-    for part in ("/episode/result", "/rpc/supervisor/", "/rpc/sim/", "/rpc/solver/", "/llm/",
+    for part in ("/rpc/supervisor/", "/rpc/sim/", "/rpc/solver/", "/llm/",
                  "/control/solver", "/status/sim/", "/status/solver/"):  # fmt: skip
         assert any(part in k for k in keys), (part, sorted(keys))

@@ -68,14 +68,18 @@ def test_the_issue_rules_hold_in_the_table() -> None:
         assert _who("token", f"alive/{role}/x") == {role}
         assert _who("publish", f"rpc/{role}/x/rep") == {role}
         assert _who("subscribe", f"rpc/{role}/x/req") == {role, "recorder"}
-    assert _who("publish", "episode/result") == _who("publish", "skill/verdict") == {"supervisor"}
+    assert (
+        _who("publish", "rpc/supervisor/x/rep")
+        == _who("publish", "skill/verdict")
+        == {"supervisor"}
+    )  # an episode's result is the supervisor's reply
     assert _who("publish", "library/update") == {"library"}
     # The recorder reads everything and writes nothing but its own status and events.
     assert _who("subscribe", "**") == _who("subscribe", "rpc/**") == {"recorder"}
     assert permits("recorder", "publish", "triplebus/lab/status/recorder/r1")
     assert not any(
         permits("recorder", "publish", f"triplebus/lab/{k}")
-        for k in ("status/sim/s1", "rpc/sim/s1/rep", "rpc/sim/s1/req", "episode/result")
+        for k in ("status/sim/s1", "rpc/sim/s1/rep", "rpc/sim/s1/req", "skill/verdict")
     )
     # Prompts and programs (the LLM exchanges): only the recorder.
     assert _who("subscribe", "llm/**") == _who("subscribe", "llm/solver/s1") == {"recorder"}

@@ -6,6 +6,7 @@ import pytest
 from triplebus import schemas
 from triplebus.schemas import (
     SCHEMA_VERSION,
+    EpisodeResult,
     ExecuteRequest,
     Header,
     Status,
@@ -73,7 +74,6 @@ def test_messages_are_frozen() -> None:
 def test_topic_builders_stay_under_namespace_and_map_back_to_types() -> None:
     ns = "lab"
     built = [
-        topics.episode_result(ns),
         topics.rpc_request(ns, "solver", "s1"),
         topics.rpc_reply(ns, "solver", "s1"),
         topics.llm(ns, "solver", "s1"),
@@ -88,13 +88,15 @@ def test_topic_builders_stay_under_namespace_and_map_back_to_types() -> None:
         assert topic.key.startswith("triplebus/lab/")
         assert topics.type_for_key(topic.key) == topic.type
     assert topics.alive("lab", "sim", "w1") == "triplebus/lab/alive/sim/w1"
+    # the key earlier versions also broadcast each result on: still read in their logs
+    assert topics.type_for_key("triplebus/lab/episode/result") is EpisodeResult
     assert topics.everything("lab") == "triplebus/lab/**"
 
 
 @pytest.mark.parametrize("bad", ["", "a/b", "*", "**", "x$y", "q?"])
 def test_topic_builders_refuse_bad_chunks(bad: str) -> None:
     with pytest.raises(ValueError, match="invalid key chunk"):
-        topics.episode_result(bad)
+        topics.library_update(bad)
     with pytest.raises(ValueError, match="invalid key chunk"):
         topics.rpc_request("lab", "sim", bad)
 

@@ -31,7 +31,7 @@ def test_every_key_builder_is_used_by_some_package() -> None:
         if inspect.isfunction(getattr(topics, name))
         and name not in ("parse_key", "type_for_key")  # readers of keys, not keys
     ]
-    assert "episode_result" in builders and "rpc_request" in builders
+    assert "library_update" in builders and "rpc_request" in builders
     code = _package_sources()
     unused = [n for n in builders if not re.search(rf"\btopics\.{n}\(", code)]
     assert unused == [], f"key builders no package calls: {unused}"

@@ -405,9 +405,9 @@ def test_a_stage_that_does_not_answer_ends_the_episode_with_a_timeout_result(sta
     assert res.error.startswith(f"{stage}: no reply from {role}/{role}-1 to {request.__name__}")
     assert stage in res.stage_latency_s and "total" in res.stage_latency_s
     assert _sent(net, after) == []  # nothing after the stage that did not answer
-    # Published like any other result, not only returned to the submitter.
+    # Answered like any other result: the reply to the submission, the one copy on the bus.
     published = net.messages(EpisodeResult)
-    assert [(r.header.episode_id, r.outcome) for r in published].count(("ep-1", "timeout")) == 2
+    assert [(r.header.episode_id, r.outcome) for r in published] == [("ep-1", "timeout")]
 
 
 def test_a_render_that_does_not_come_is_the_episode_timing_out_in_perceive() -> None:

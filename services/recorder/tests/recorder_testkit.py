@@ -217,7 +217,7 @@ def episode_messages(ns: str = NS) -> list[tuple[str, Message]]:
     out.append((topics.rpc_reply(ns, "sim", "sim-2").key, frame))
     out.append(
         (
-            topics.episode_result(ns).key,
+            topics.rpc_reply(ns, "supervisor", "sup-1").key,
             EpisodeResult(
                 header=sup.header(sub),
                 task_id="t1",

@@ -66,7 +66,6 @@ TABLE: Final[Mapping[str, Grants]] = {
     "supervisor": Grants(
         publish=(
             "rpc/supervisor/*/rep",
-            "episode/result",
             "skill/verdict",
             "rpc/sim/*/req",
             "rpc/perception/*/req",
@@ -133,7 +132,6 @@ TABLE: Final[Mapping[str, Grants]] = {
             "rpc/library/*/rep",
             "rpc/llm/*/rep",
             "control/*/*/ack",
-            "episode/result",
             "skill/verdict",
             "library/update",
             "status/**",

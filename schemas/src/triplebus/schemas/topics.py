@@ -2,7 +2,6 @@
 
 Layout (all under ``triplebus/<ns>/``)::
 
-    episode/result                    EpisodeResult           supervisor -> anyone
     rpc/<role>/<instance>/req         request union of role   requester -> one instance
                                                               (TaskSubmission: user -> supervisor)
     rpc/<role>/<instance>/rep         reply union of role     instance -> requester
@@ -18,7 +17,10 @@ Layout (all under ``triplebus/<ns>/``)::
 Requests and replies are correlated by ``header.msg_id`` / ``header.parent_id``. A task is
 submitted as a request to the supervisor; scene observations and camera frames travel only as
 replies (``SceneObservation`` from the sim or perception, ``CameraFrame`` from the sim to
-whoever asked for the render: perception, in an episode). The keys ``task/submit``,
+whoever asked for the render: perception, in an episode). An episode's result is the
+supervisor's reply to its submission (``rpc/supervisor/<instance>/rep``), published once:
+``episode/result``, where earlier versions also broadcast it (the same message, so every log
+held each result twice), is gone, and is still decoded in old logs. The keys ``task/submit``,
 ``scene/<instance>`` and ``camera/<instance>`` of earlier versions had no publisher and no
 subscriber, so no log holds them, and are gone.
 """
@@ -38,7 +40,6 @@ __all__ = [
     "alive_pattern",
     "control",
     "control_ack",
-    "episode_result",
     "event",
     "everything",
     "library_update",
@@ -103,10 +104,6 @@ def _k(ns: str, *parts: str) -> str:
         if not p or "/" in p or p in ("*", "**") or "$" in p or "#" in p or "?" in p:
             raise ValueError(f"invalid key chunk {p!r}: non-empty, no '/', '*', '$', '#', '?'")
     return "/".join((PREFIX, ns, *parts))
-
-
-def episode_result(ns: str) -> Topic:
-    return Topic(_k(ns, "episode", "result"), m.EpisodeResult)
 
 
 def _rpc(role: str) -> tuple[Any, Any]:
@@ -199,7 +196,7 @@ def type_for_key(key: str) -> Any:
     """
     _, rest = parse_key(key)
     match rest:
-        case ["episode", "result"]:
+        case ["episode", "result"]:  # recorded by earlier versions
             return m.EpisodeResult
         case ["rpc", role, _, "req"] if role in RPC:
             return RPC[role][0]

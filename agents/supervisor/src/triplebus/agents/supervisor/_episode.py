@@ -285,8 +285,7 @@ class Supervisor:
             models=ep.models,
             llm_usage=ep.llm,
         )
-        self.bus.publish(topics.episode_result(self.bus.ns), result)
-        return result
+        return result  # the reply to the submission: the one copy on the bus
 
     def _observe(self, ep: _Episode) -> SceneObservation:
         """The scene as it is before the policy runs: a sim worker resets it (every execution
