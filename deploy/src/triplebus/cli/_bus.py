@@ -255,9 +255,36 @@ def register_bench(bench_sub: argparse._SubParsersAction) -> None:  # type: igno
         help="throughput bursts per kind and size, interleaved; the median is reported",
     )
 
+    p.add_argument(
+        "--secure",
+        action="store_true",
+        help="instead: request/reply round trips through the secure router (TLS, client "
+        "certificates, the ACL) against the plain one",
+    )
+
     def run(args: argparse.Namespace) -> int:
+        if args.secure:
+            from triplebus.cli._bench_faults import run_secure
+
+            return run_secure(args.pings, args.json)
         from triplebus.cli._bench_bus import run_bench
 
         return run_bench(args.seconds, args.pings, args.json, args.rounds)
 
     p.set_defaults(func=run)
+
+    p = bench_sub.add_parser(
+        "failover",
+        help="time to detect a dead instance and reroute its request",
+        description="Kill (SIGKILL) the instance holding a request, ROUNDS times: how long "
+        "until the requester notices and until the other instance has answered.",
+    )
+    p.add_argument("--rounds", type=int, default=10)
+    p.add_argument("--json", action="store_true", help="print one JSON object of the figures")
+
+    def run_failover(args: argparse.Namespace) -> int:
+        from triplebus.cli._bench_faults import run_failover
+
+        return run_failover(args.rounds, args.json)
+
+    p.set_defaults(func=run_failover)
