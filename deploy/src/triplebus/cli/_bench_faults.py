@@ -222,7 +222,7 @@ def run_failover(rounds: int, as_json: bool, progress: Callable[[str], None] = _
             if not as_json:
                 progress(f"round {i + 1}/{rounds}: detected {d * 1e3:.0f} ms, answered "
                          f"{r * 1e3:.0f} ms after the kill")  # fmt: skip
-    figures = {
+    figures: dict[str, Any] = {
         "rounds": rounds,
         "detect_ms": {"p50": statistics.median(detect) * 1e3, "max": max(detect) * 1e3},
         "reroute_ms": {"p50": statistics.median(reroute) * 1e3, "max": max(reroute) * 1e3},
