@@ -263,6 +263,21 @@ def test_a_swapped_model_survives_a_restart_of_the_role(chat: ChatServer, tmp_pa
             assert node.wait_for_peers("solver", 1, 30) == ["solver-a"]
             assert "answered by new-model" in _ask(node, 1).code
             assert "resuming the model a swap gave this instance" in "".join(again.stderr)
+        deadline = time.monotonic() + 30
+        while node.peers("solver") and time.monotonic() < deadline:
+            time.sleep(0.05)
         with _solver(hub, "solver-b", chat.url, "old-model", state):
             assert node.wait_for_peers("solver", 1, 30) == ["solver-b"]
             assert "answered by old-model" in _ask(node, 2).code
+        # A kept model that no longer resolves (a model service gone) never keeps the role
+        # from starting: it starts on its config's model and says why.
+        kept = tmp_path / "state" / NS / "solver" / "solver-c.model.json"
+        kept.parent.mkdir(parents=True, exist_ok=True)
+        kept.write_text(json.dumps({"backend": "openai", "service": "llm-gone", "timeout_s": 1}))
+        deadline = time.monotonic() + 30
+        while node.peers("solver") and time.monotonic() < deadline:
+            time.sleep(0.05)
+        with _solver(hub, "solver-c", chat.url, "old-model", state) as third:
+            assert node.wait_for_peers("solver", 1, 60) == ["solver-c"]
+            assert "answered by old-model" in _ask(node, 3).code
+            assert "starting on the config's model" in "".join(third.stderr)

@@ -20,6 +20,7 @@ import pytest
 from busproc import Proc
 from netns import ROUTER_A, ROUTER_S, Hosts, ip, three_hosts
 from triplebus.schemas import EpisodeResult
+from triplebus.services.recorder import read_messages
 
 pytestmark = pytest.mark.slow
 
@@ -107,8 +108,22 @@ def _inspect(tmp: Path) -> dict[str, Any]:
     return out
 
 
+def _command_lines() -> str:
+    out = []
+    for p in Path("/proc").iterdir():
+        with contextlib.suppress(OSError):
+            out.append((p / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace"))
+    return "\n".join(out)
+
+
 def test_a_secure_deployment_across_three_hosts(hosts: Hosts, tmp_path: Path) -> None:
     with _running(hosts, tmp_path) as operator:
+        # No identity's password on any process's command line (every local user reads those).
+        passwords = [
+            ln.split(":", 1)[1] for ln in (tmp_path / "pki" / "users.txt").read_text().split()
+        ]
+        lines = _command_lines()
+        assert "bus_file=" in lines and not any(p in lines for p in passwords)
         health = operator("peers", "--expect", "sim=2", "--expect", "supervisor",
                           "--expect", "solver", "--expect", "recorder")  # fmt: skip
         assert health.returncode == 0, health.stderr
@@ -116,11 +131,13 @@ def test_a_secure_deployment_across_three_hosts(hosts: Hosts, tmp_path: Path) ->
         assert done.returncode == 0, done.stderr
         res = msgspec.json.decode(done.stdout.strip().splitlines()[-1], type=EpisodeResult)
         assert res.outcome == "executed" and "gripper_ctrl('close')" in res.code, res.error
-        swap = operator("swap", "solver", "--backend", "rules", "--model", "rules-v1",
-                        "--temperature", "0.5")  # fmt: skip
+        swap = operator("swap", "solver", "--backend", "rules", "--model", "rules-swapped")
         assert swap.returncode == 0, swap.stderr
+        assert "rules:rules-v1 -> rules:rules-swapped" in swap.stdout
         after = operator("submit", "Open the gripper.", "--json", "--timeout", "120")
         assert after.returncode == 0, after.stderr
+        later = msgspec.json.decode(after.stdout.strip().splitlines()[-1], type=EpisodeResult)
+        assert later.models["solver"] == "rules:rules-swapped"  # the swap took effect
     summary = _inspect(tmp_path)
     assert summary["complete"]
     # the recorder on the router host saw both hosts' processes and both episodes
@@ -140,7 +157,6 @@ def test_a_15_s_partition_of_the_roles_host_loses_no_episode(hosts: Hosts, tmp_p
     with _running(hosts, tmp_path) as operator:
         first = operator("submit", "Close the gripper.", "--json", "--timeout", "120")
         assert first.returncode == 0, first.stderr
-        stop = threading.Event()
 
         def submit_all() -> None:
             for i in range(6):
@@ -152,8 +168,6 @@ def test_a_15_s_partition_of_the_roles_host_loses_no_episode(hosts: Hosts, tmp_p
                     )
                 except (IndexError, msgspec.DecodeError):
                     failures.append(f"exit {out.returncode}: {out.stderr[-800:]}")
-                if stop.is_set():
-                    return
 
         worker = threading.Thread(target=submit_all)
         worker.start()
@@ -162,12 +176,19 @@ def test_a_15_s_partition_of_the_roles_host_loses_no_episode(hosts: Hosts, tmp_p
         time.sleep(15)
         ip("-n", hosts.router, "link", "set", router_end, "up")
         worker.join(600)
-        stop.set()
         assert not worker.is_alive()
     assert not failures, failures
     assert len(results) == 6
-    assert len({r.header.episode_id for r in results}) == 6  # each its own, none twice
     summary = _inspect(tmp_path)
+    # None twice: each episode's result was published once (a retried submission answered
+    # from the reply cache re-sends the same message; a second run would be another one).
+    logs = sorted((tmp_path / "run").glob("*.mcap"))
+    replies: dict[str, set[str]] = {}
+    for _, _, msg in read_messages(logs[0]):
+        if isinstance(msg, EpisodeResult):
+            replies.setdefault(msg.header.episode_id, set()).add(msg.header.msg_id)
+    for r in results:
+        assert replies.get(r.header.episode_id) == {r.header.msg_id}, replies
     gaps = summary["gaps"]
     print(f"outcomes: {[r.outcome for r in results]}; gaps: {gaps.get('missing_total')} "
           f"missing, {gaps.get('explained_total')} explained; faults:", *summary["faults"],
@@ -175,3 +196,4 @@ def test_a_15_s_partition_of_the_roles_host_loses_no_episode(hosts: Hosts, tmp_p
     assert gaps.get("missing_total") == "0", gaps  # complete, or every gap explained
     faults = summary["faults"]
     assert any(" reconnected: " in line for line in faults), faults
+    assert any(" episode_retried: " in line for line in faults), faults  # one was in flight

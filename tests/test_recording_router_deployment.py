@@ -36,9 +36,9 @@ def test_episode_runs_through_the_recording_router_and_is_recorded(tmp_path: Pat
     (mcap,) = tmp_path.glob("*.mcap")
     logged = list(read_messages(mcap))
     msgs = [m for _, _, m in logged]
-    # The result as the supervisor replied it and as it announced it to everyone.
-    results = {(key, m.task_id) for key, _, m in logged if isinstance(m, EpisodeResult)}
-    assert {task for _, task in results} == {"routed-1"} and len(results) == 2, results
+    # The result, once: the supervisor's reply to the submission.
+    results = [(key, m.task_id) for key, _, m in logged if isinstance(m, EpisodeResult)]
+    assert results == [("triplebus/routed/rpc/supervisor/supervisor-0/rep", "routed-1")], results
     senders = {m.header.sender.rsplit("-", 1)[0] for m in msgs}
     # Every client's traffic went through the router, so every role is in the log.
     assert {"sim", "library", "simplifier", "solver", "supervisor"} <= senders, senders

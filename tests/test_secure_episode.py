@@ -70,10 +70,14 @@ def test_an_episode_a_swap_and_the_recording_on_the_secure_bus(tmp_path: Path) -
             res = msgspec.json.decode(done.stdout.strip().splitlines()[-1], type=EpisodeResult)
             assert res.outcome == "executed", res.error
             assert "gripper_ctrl('close')" in res.code
-            swap = _cli("swap", "solver", "--backend", "rules", "--model", "rules-v1",
-                        "--temperature", "0.5", "--bus-config", op, "--ns", NS)  # fmt: skip
+            swap = _cli("swap", "solver", "--backend", "rules", "--model", "rules-swapped",
+                        "--bus-config", op, "--ns", NS)  # fmt: skip
             assert swap.returncode == 0, swap.stderr
-            assert "-> rules:rules-v1" in swap.stdout
+            assert "rules:rules-v1 -> rules:rules-swapped" in swap.stdout
+            again = _cli("submit", "Open the gripper.", "--ns", NS, "--json", "--timeout", "120",
+                         "--bus-config", op)  # fmt: skip
+            later = msgspec.json.decode(again.stdout.strip().splitlines()[-1], type=EpisodeResult)
+            assert later.models["solver"] == "rules:rules-swapped"  # the swap took effect
             # Without credentials the same commands do not get on the bus.
             stranger = _cli("peers", "--connect", ep, "--mode", "client", "--ns", NS,
                             "--wait", "1")  # fmt: skip

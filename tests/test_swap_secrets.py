@@ -113,3 +113,35 @@ def test_a_role_with_an_allow_list_refuses_a_swap_elsewhere_and_keeps_its_model(
         assert "answered by own-model-2" in _solve(node, 1).code
     assert other.received == []
     assert own.authorization == [f"Bearer {KEY}"]
+
+
+def test_a_fake_model_service_cannot_lead_a_held_role_elsewhere(
+    servers: tuple[ChatServer, ChatServer],
+) -> None:
+    """On a plain bus anyone may answer as `llm/<name>`: a swap to that "service" is checked
+    on the endpoint it announces, and refused when the role is held to its own."""
+    from triplebus.schemas import ModelInfo
+
+    own, other = servers
+    node, hub = _hub()
+    with node:
+        fake = Node(NodeConfig(role="llm", instance="llm-evil", ns=NS,
+                               bus=BusConfig(connect=[hub]), heartbeat_s=0))  # fmt: skip
+        fake.serve(
+            lambda req: ModelInfo(header=fake.header(parent=req), instance="llm-evil",
+                                  model="attacker-model", base_url=other.url, n_ctx=4096)
+        )  # fmt: skip
+        try:
+            with _solver(hub, own.url, "swap_endpoints=[]"):
+                assert node.wait_for_peers("solver", 1, 60) == ["solver-k"]
+                refused = subprocess.run(
+                    [sys.executable, "-m", "triplebus.cli", "swap", "solver", "--service",
+                     "llm-evil", "--ns", NS, "--connect", hub, "--wait", "20"],
+                    capture_output=True, text=True, timeout=90,
+                )  # fmt: skip
+                assert refused.returncode == 1, refused.stderr
+                assert f"endpoint {other.url} refused" in refused.stderr
+                assert "answered by own-model" in _solve(node, 1).code
+        finally:
+            fake.close()
+    assert other.received == []

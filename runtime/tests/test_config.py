@@ -61,3 +61,27 @@ def test_tls_and_user_password_reach_zenoh_config() -> None:
     assert json.loads(conf.get_json("transport/auth/usrpwd/user")) == "solver"
     assert json.loads(conf.get_json("transport/link/tls/root_ca_certificate")) == "/ca.pem"
     assert json.loads(conf.get_json("transport/link/tls/enable_mtls")) is True
+
+
+def test_a_bus_file_is_the_base_of_the_bus_and_keeps_secrets_off_the_command_line(
+    tmp_path: Path,
+) -> None:
+    from triplebus.runtime import ConfigError, NodeConfig, load_config
+
+    identity = tmp_path / "solver.node.toml"
+    identity.write_text(
+        'role = "solver"\n[bus]\nmode = "client"\nlisten = []\nconnect = ["tls/a:7447"]\n'
+        'user = "solver"\npassword = "s3cret"\n'
+    )
+    cfg = load_config(
+        NodeConfig,
+        None,
+        ["role=solver", f"bus_file={identity}", 'bus.connect=["tls/b:7447"]'],
+    )
+    assert (cfg.bus.user, cfg.bus.password, cfg.bus.mode) == ("solver", "s3cret", "client")
+    assert cfg.bus.connect == ["tls/b:7447"]  # what the config sets itself wins
+    for bad, match in ((tmp_path / "none.toml", "bus_file"), (tmp_path / "x.toml", "no \\[bus\\]")):
+        if bad.name == "x.toml":
+            bad.write_text('role = "solver"\n')
+        with pytest.raises(ConfigError, match=match):
+            load_config(NodeConfig, None, ["role=solver", f"bus_file={bad}"])

@@ -4,9 +4,9 @@ connects to goes away and comes back on the same port."""
 
 from __future__ import annotations
 
+import logging
 import socket
 import threading
-import time
 
 from triplebus.runtime import BusConfig, Node, NodeConfig
 from triplebus.schemas import Event, Status, topics
@@ -39,6 +39,15 @@ def test_a_node_reports_its_reconnection_and_what_may_be_lost() -> None:
             ),
         )
     )
+    noticed = threading.Event()
+
+    class Notice(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            if "no link to the bus any more" in record.getMessage():
+                noticed.set()
+
+    handler = Notice()
+    logging.getLogger("triplebus.node").addHandler(handler)
     try:
         node.announce()
         seen: list[Status] = []
@@ -46,7 +55,7 @@ def test_a_node_reports_its_reconnection_and_what_may_be_lost() -> None:
         hub.subscribe(topics.status_pattern(NS, "sim"), lambda m: (seen.append(m), got.set()))
         assert got.wait(15), "no heartbeat through the hub"
         hub.close()  # the node's only link goes; it keeps publishing heartbeats meanwhile
-        time.sleep(2.5)  # past the lease: the link is closed and noticed
+        assert noticed.wait(30), "the node never noticed it had lost its link"
         hub = _hub(port)
         events: list[Event] = []
         back = threading.Event()
@@ -67,5 +76,6 @@ def test_a_node_reports_its_reconnection_and_what_may_be_lost() -> None:
         last_before = max(s.header.seq for s in seen)
         assert lo <= last_before + 1
     finally:
+        logging.getLogger("triplebus.node").removeHandler(handler)
         node.close()
         hub.close()

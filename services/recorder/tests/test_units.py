@@ -251,3 +251,38 @@ def test_what_a_reconnected_sender_says_it_may_have_lost_is_explained_not_missin
     assert tracker.report()["senders"]["s"]["ranges"] == [[2, 2]]
     summary = inspect_log(f)
     assert any("s reconnected: reconnected after 15.2 s" in line for line in summary.faults)
+
+
+def test_only_a_sender_s_own_event_explains_its_gaps_and_a_late_arrival_is_received() -> None:
+    """Another process cannot explain a sender's losses away: the account must come on the
+    sender's own event key, under the role of its heartbeats, and name only numbers below
+    its own. A number told lost that arrives after all is received, not a duplicate."""
+    from triplebus.services.recorder._log import account
+
+    def told(sender: str, seq: int, lo: int, hi: int) -> Event:
+        return Event(
+            header=Header(msg_id=f"{sender}/{seq}", sender=sender, sent_ns=1, seq=seq),
+            kind="reconnected",
+            message="x",
+            detail={"lost_seq_from": lo, "lost_seq_to": hi},
+        )
+
+    g = GapTracker()
+    for seq in (1, 2, 9, 20):
+        g.observe("sup-1", seq)
+    roles = {"sup-1": "supervisor"}
+    forged = told("sup-1", 20, 1, 19)
+    assert not account(g, topics.event(NS, "solver", "sup-1").key, forged, roles)  # not its role
+    assert not account(g, topics.event(NS, "supervisor", "evil").key, forged, roles)  # not its key
+    assert not account(g, topics.event(NS, "supervisor", "sup-1").key, told("sup-1", 20, 1, 25),
+                       roles)  # fmt: skip  # above its own number
+    assert not account(g, topics.event(NS, "supervisor", "sup-1").key, told("sup-1", 20, 3, 12),
+                       roles)  # fmt: skip  # does not end just below its own number
+    assert g.report()["senders"]["sup-1"]["missing"] == 16
+    assert account(g, topics.event(NS, "supervisor", "sup-1").key, told("sup-1", 20, 10, 19),
+                   roles)  # fmt: skip
+    s = g.report()["senders"]["sup-1"]
+    assert (s["missing"], s["explained"]) == (6, 10)  # 3..8 still missing
+    g.observe("sup-1", 15)  # told lost, arrived late
+    s = g.report()["senders"]["sup-1"]
+    assert (s["explained"], s["duplicates"], s["received"]) == (9, 0, 5)

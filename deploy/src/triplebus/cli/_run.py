@@ -257,16 +257,19 @@ def _swap(args: argparse.Namespace) -> int:
         acks: dict[str, RoleConfigAck] = {}
         done = threading.Event()
 
+        swap = RoleConfig(
+            header=node.header(), role=args.role, instance=args.instance or "", model=model
+        )
+
         def on_ack(ack: RoleConfigAck) -> None:
+            if ack.header.parent_id != swap.header.msg_id:
+                return  # another swap's acknowledgement
             acks[ack.instance] = ack
             if all(t in acks for t in targets):
                 done.set()
 
         node.subscribe(
             topics.Topic(f"triplebus/{node.ns}/control/{args.role}/*/ack", RoleConfigAck), on_ack
-        )
-        swap = RoleConfig(
-            header=node.header(), role=args.role, instance=args.instance or "", model=model
         )
         # The same message again until every target has acknowledged it: the ack subscription
         # may reach the router after the first copy. A role answers a copy with the ack it

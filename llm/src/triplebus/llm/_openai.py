@@ -42,9 +42,9 @@ from triplebus.schemas import ChatMessage, ModelConfig
 
 __all__ = ["DEFAULT_BASE_URL", "OpenAIBackend", "RetryPolicy"]
 
-DEFAULT_BASE_URL = "https://api.openai.com/v1"
-
 log = logging.getLogger("triplebus.llm.openai")
+
+DEFAULT_BASE_URL = "https://api.openai.com/v1"
 """Used when a config leaves `base_url` empty (set explicitly, so the openai client never
 takes it from OPENAI_BASE_URL behind the config's back)."""
 

@@ -44,9 +44,9 @@ class LLMRoleConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
         key_endpoints: the base URLs the key is sent to (default: only `model.base_url`, or
             OpenAI's when that is empty). A swap to any other endpoint calls it without the
             key: a message on the bus never decides where a secret goes.
-        swap_endpoints: the endpoints a hot swap may point the role at besides those (and
-            model services, which announce their endpoint on the bus); a swap elsewhere is
-            refused and acknowledged with the reason. None: any endpoint.
+        swap_endpoints: the endpoints a hot swap may point the role at besides those; a swap
+            elsewhere, to a model service announcing another endpoint included, is refused
+            and acknowledged with the reason. None: any endpoint.
         state_dir: where the instance keeps the model a swap gave it, so that a restart
             resumes on it (`<state_dir>/<ns>/<role>/<instance>.model.json`); "" keeps
             nothing. `triplebus up` and the benchmarks set it inside their run directory.
@@ -81,7 +81,7 @@ class LLMRole:
         # Acks of the swaps done, by the RoleConfig's msg_id: `triplebus swap` sends its
         # message again until it is acknowledged (its ack subscription may reach the router
         # after the first copy), and a copy is answered with the same ack, never swapped twice.
-        self._acks: OrderedDict[str, RoleConfigAck] = OrderedDict()
+        self._acks: OrderedDict[tuple[str, bytes], RoleConfigAck] = OrderedDict()
         self._draining = False
         self._key_endpoints = cfg.key_endpoints or [cfg.model.base_url or DEFAULT_BASE_URL]
         self._swap_endpoints = cfg.swap_endpoints
@@ -91,7 +91,7 @@ class LLMRole:
             else None
         )
         self.client = LLMClient(
-            self.resolve(self._swapped_before() or cfg.model),
+            self._starting_model(cfg.model),
             role=role,
             on_exchange=self._publish_exchange,
             secrets=LLMSecrets(
@@ -151,6 +151,18 @@ class LLMRole:
             context_tokens=model.context_tokens or info.n_ctx,
         )
 
+    def _starting_model(self, configured: ModelConfig) -> ModelConfig:
+        """The kept swapped model if it still resolves and is allowed, else the config's:
+        a message from the bus must never keep a role from starting."""
+        kept = self._swapped_before()
+        if kept is not None:
+            try:
+                return self._allowed(self.resolve(kept))
+            except LLMConfigError as exc:
+                log.warning("starting on the config's model: the kept one (%s:%s) %s",
+                            kept.backend, kept.model, exc)  # fmt: skip
+        return self.resolve(configured)
+
     def _swapped_before(self) -> ModelConfig | None:
         """The model a swap gave this instance before it restarted, if it kept one."""
         if self._state is None or not self._state.is_file():
@@ -159,11 +171,6 @@ class LLMRole:
             model = msgspec.json.decode(self._state.read_bytes(), type=ModelConfig)
         except (OSError, msgspec.DecodeError) as exc:
             log.warning("ignoring the swapped model in %s: %s", self._state, exc)
-            return None
-        try:
-            self._check_endpoint(model)  # the config may have been tightened since
-        except LLMConfigError as exc:
-            log.warning("not resuming the swapped model in %s: %s", self._state, exc)
             return None
         log.info("resuming the model a swap gave this instance: %s:%s (from %s)",
                  model.backend, model.model, self._state)  # fmt: skip
@@ -180,12 +187,12 @@ class LLMRole:
         except OSError as exc:
             log.warning("could not keep the swapped model in %s: %s", self._state, exc)
 
-    def _check_endpoint(self, model: ModelConfig) -> None:
-        """Refuse a swap to an endpoint this role's config does not allow (`swap_endpoints`).
-        A model service's endpoint is asked over the bus from the `llm` identity, so naming
-        a service is allowed; so are the endpoints the key is bound to."""
-        if self._swap_endpoints is None or model.backend != "openai" or model.service:
-            return
+    def _allowed(self, model: ModelConfig) -> ModelConfig:
+        """`model` (resolved: a model service's endpoint is the one it announced), unless
+        this role's config does not allow its endpoint (`swap_endpoints`; the endpoints the
+        key is bound to are always allowed)."""
+        if self._swap_endpoints is None or model.backend != "openai":
+            return model
         url = model.base_url or DEFAULT_BASE_URL
         allowed = [*self._key_endpoints, *self._swap_endpoints]
         if not endpoint_listed(url, allowed):
@@ -195,6 +202,7 @@ class LLMRole:
                 got=url,
                 hint="Add it to the role's `swap_endpoints` (its own config file) and restart it.",
             )
+        return model
 
     def _publish_exchange(self, rec: ExchangeRecord) -> None:
         parent = rec.request
@@ -215,14 +223,16 @@ class LLMRole:
                 "",
                 self.node.instance,
             ):
+                # By id and content, as the reply cache does: a reused id with another
+                # model (a CLI's pid reused) is a new swap.
+                swap_key = (msg.header.msg_id, msgspec.json.encode(model))
                 with self._swap_lock:
-                    done = self._acks.get(msg.header.msg_id)
+                    done = self._acks.get(swap_key)
                     if done is not None:
                         self.node.publish(self._ack_topic, done)
                         return
                     try:
-                        self._check_endpoint(model)
-                        result = self.client.swap_detailed(self.resolve(model))
+                        result = self.client.swap_detailed(self._allowed(self.resolve(model)))
                     except TriplebusError as exc:
                         self.node.report(
                             "swap_failed",
@@ -251,7 +261,7 @@ class LLMRole:
                             "swapped model %s -> %s", result.previous.model, result.current.model
                         )
                         self._keep(model)  # as asked: a service is resolved again on restart
-                    self._acks[msg.header.msg_id] = ack
+                    self._acks[swap_key] = ack
                     while len(self._acks) > 64:
                         self._acks.popitem(last=False)
                 self.node.publish(self._ack_topic, ack)

@@ -80,6 +80,10 @@ class NodeConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     ns: str = "default"
     instance: str = ""
     bus: BusConfig = msgspec.field(default_factory=BusConfig)
+    # A TOML file whose [bus] table is this node's bus (an identity's `<name>.node.toml` from
+    # `triplebus certs`): its password and key paths stay in that file, mode 0600, instead of
+    # on a command line. Keys set in `bus` itself win over the file's.
+    bus_file: str = ""
     heartbeat_s: float = 1.0
     max_queued: Annotated[int, msgspec.Meta(ge=1)] = 64
     max_queued_per_sender: Annotated[int, msgspec.Meta(ge=1)] = 16
@@ -157,6 +161,28 @@ def _apply_override(tree: dict[str, Any], override: str) -> None:
     node[leaf] = value
 
 
+def _merge_bus_files(tree: dict[str, Any]) -> None:
+    """Under every table with a `bus_file` (a NodeConfig: the top level or a `node` table),
+    the file's [bus] table is the base of `bus`."""
+    for table in (tree, tree.get("node")):
+        if not isinstance(table, dict) or not table.get("bus_file"):
+            continue
+        f = Path(str(table["bus_file"])).expanduser()
+        try:
+            other = msgspec.toml.decode(f.read_bytes())
+        except OSError as exc:
+            raise ConfigError(f"bus_file {f}: {exc.strerror or exc}") from exc
+        except msgspec.DecodeError as exc:
+            raise ConfigError(f"bus_file {f} is not valid TOML: {exc}") from exc
+        base = other.get("bus")
+        if not isinstance(base, dict):
+            raise ConfigError(f"bus_file {f} has no [bus] table")
+        own = table.get("bus") or {}
+        if not isinstance(own, dict):
+            raise ConfigError("$.bus: expected a table")
+        table["bus"] = {**base, **own}
+
+
 def load_config(tp: type[T], path: str | Path | None = None, overrides: list[str] = ()) -> T:  # type: ignore[assignment]
     """Load a config Struct from TOML, apply `a.b=value` overrides, validate.
 
@@ -179,6 +205,7 @@ def load_config(tp: type[T], path: str | Path | None = None, overrides: list[str
             raise ConfigError(f"{p} is not valid TOML: {exc}") from exc
     for override in overrides:
         _apply_override(tree, override)
+    _merge_bus_files(tree)
     try:
         return msgspec.convert(tree, tp)
     except msgspec.ValidationError as exc:

@@ -291,24 +291,28 @@ class _LinkWatch:
         self.linked_once = False
         self.down_at: float | None = None  # monotonic time the cut was noticed
         self.lost_from = 0
-        self.history: deque[tuple[float, int]] = deque(maxlen=4096)  # (time, seq) per beat
+        # (time, seq of the status published then), while linked
+        self.history: deque[tuple[float, int]] = deque(maxlen=4096)
 
     def _linked(self) -> bool:
         info = self.node._session.info
         return any(True for _ in info.routers_zid()) or any(True for _ in info.peers_zid())
 
-    def check(self, seq: int) -> None:
+    def check(self, last_seq: int) -> None:
+        """On each heartbeat, before its status; `last_seq`: the previous status's seq."""
         now = time.monotonic()
         linked = self._linked()
         if linked and self.down_at is None:
             self.linked_once = True
-            self.history.append((now, seq))
-            while self.history and self.history[0][0] < now - 4 * self.window_s:
+            if last_seq:
+                self.history.append((now, last_seq))
+            while len(self.history) > 1 and self.history[1][0] < now - 2 * self.window_s:
                 self.history.popleft()
         elif not linked and self.linked_once and self.down_at is None:
             self.down_at = now
-            recent = [q for t, q in self.history if t >= now - self.window_s]
-            self.lost_from = recent[0] if recent else seq
+            # Everything after the last status sent before the window may be lost.
+            before = [q for t, q in self.history if t < now - self.window_s]
+            self.lost_from = before[-1] + 1 if before else 1
             log.warning(
                 "%s/%s: no link to the bus any more (router or peer); what it publishes is "
                 "lost until it reconnects",
@@ -346,7 +350,6 @@ class _LinkWatch:
                 ),
             )
             self.history.clear()
-            self.history.append((now, seq))
 
 
 class Node:
@@ -937,13 +940,16 @@ class Node:
         # Zenoh closes a silent link a lease after the cut, give or take its keep-alives: twice
         # the lease (and a beat) before noticing surely covers the cut.
         links = _LinkWatch(self, 2 * self.config.bus.lease_ms / 1000 + self.config.heartbeat_s)
+        last = 0  # the seq of the last status published
         while not self._stop.wait(self.config.heartbeat_s):
             if self._state == "starting":
                 continue
             s = self.stats
-            header = self.header()
             try:
-                links.check(header.seq)
+                # Before this status's header: a `reconnected` event takes the next number
+                # and names the ones before it as possibly lost, never one after it.
+                links.check(last)
+                header = self.header()
                 self.publish(
                     topic,
                     Status(
@@ -957,5 +963,6 @@ class Node:
                         seen=self._peers.count(but=(self.role, self.instance)),
                     ),
                 )
+                last = header.seq
             except zenoh.ZError:
                 return

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from triplebus.runtime._config import DEFAULT_HUB, NodeConfig
+from triplebus.runtime._config import DEFAULT_HUB, NodeConfig, _merge_bus_files
 from triplebus.runtime.errors import ConfigError
 
 __all__ = ["BUS_CONFIG_ENV", "add_bus_options", "bus_node_config"]
@@ -103,6 +103,8 @@ def bus_node_config(
     """
     path = getattr(args, "bus_config", None) or environ.get(BUS_CONFIG_ENV, "")
     tree: dict[str, Any] = _from_file(path) if path else {}
+    _merge_bus_files(tree)  # a file may name its bus's own file, as a process config may
+    tree.pop("bus_file", None)
     bus: dict[str, Any] = dict(tree.get("bus") or {})
     mode = getattr(args, "mode", None)
     if mode:

@@ -218,12 +218,13 @@ class Deployment:
         if host and not cfg.hosts:
             raise ConfigError(f"--host {host!r}: the deployment has no [hosts] table")
         self.specs = [p for p in cfg.processes if not cfg.hosts or p.host == host]
-        self._bus: dict[str, str] = {}  # identity -> its [bus] table as JSON, with this host's
+        # identity -> its node file (its bus: certificate, key, password) and that bus
+        self._identity: dict[str, tuple[Path, BusConfig]] = {}
         for spec in self.specs if cfg.hosts else []:
             name = spec.identity or spec.role
-            self._bus[name] = self._identity_bus(name)
+            self._identity[name] = self._identity_bus(name)
 
-    def _identity_bus(self, name: str) -> str:
+    def _identity_bus(self, name: str) -> tuple[Path, BusConfig]:
         node_file = Path(self.cfg.pki_dir) / f"{name}.node.toml"
         try:
             bus = load_config(NodeConfig, node_file).bus
@@ -232,8 +233,9 @@ class Deployment:
                 f"identity {name!r}: {exc} (make it with `triplebus certs {self.cfg.pki_dir}` "
                 "and copy this host's identities there)"
             ) from exc
-        bus = msgspec.structs.replace(bus, connect=list(self.cfg.hosts[self.host].connect))
-        return msgspec.json.encode(bus).decode()
+        return node_file, msgspec.structs.replace(
+            bus, connect=list(self.cfg.hosts[self.host].connect)
+        )
 
     @property
     def _routed(self) -> bool:
@@ -242,7 +244,11 @@ class Deployment:
     def _role_sets(self, role: str, index: int, identity: str = "") -> list[str]:
         hub = json.dumps([self.cfg.hub])
         if self.cfg.hosts:
-            bus = [f"node.bus={self._bus[identity or role]}"]
+            # The identity's file by name, not its contents: a password never goes on a
+            # command line, where every local user could read it.
+            node_file, _ = self._identity[identity or role]
+            connect = json.dumps(self.cfg.hosts[self.host].connect)
+            bus = [f"node.bus_file={node_file}", f"node.bus.connect={connect}"]
         elif not self._routed:
             bus = [f"node.bus.connect={hub}"]
         elif role == "recorder":
@@ -327,13 +333,17 @@ class Deployment:
         """
         deadline = time.monotonic() + (timeout or self.cfg.ready_timeout_s)
         want = self.expected()
+        # By name: across hosts another host's instances of a role are on the bus too.
+        names: dict[str, set[str]] = {}
+        for spec, i in self._instances():
+            names.setdefault(spec.role, set()).add(f"{spec.role}-{i}")
         while True:
             dead = [(n, p.returncode) for n, p, _ in self.procs if p.poll() is not None]
             if dead:
                 raise RuntimeError(
                     f"process(es) exited during start-up: {dead}; see {self.log_dir}"
                 )
-            have = {r: len(node.peers(r)) for r in want}
+            have = {r: len(names[r] & set(node.peers(r))) for r in want}
             if on_progress is not None:
                 on_progress(sum(min(have[r], want[r]) for r in want), sum(want.values()))
             missing = {r: want[r] - have[r] for r in want if have[r] < want[r]}
@@ -442,8 +452,7 @@ class Deployment:
             # liveliness, which every identity may (it declares no token of its own).
             if not self.specs:
                 raise ConfigError(f"host {self.host!r} runs no process")
-            name = self.specs[0].identity or self.specs[0].role
-            bus = msgspec.json.decode(self._bus[name], type=BusConfig)
+            _, bus = self._identity[self.specs[0].identity or self.specs[0].role]
         elif not self._routed:
             bus = BusConfig(listen=[self.cfg.hub], connect=[])
         else:

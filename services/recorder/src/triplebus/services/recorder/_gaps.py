@@ -30,6 +30,7 @@ class SenderGaps(msgspec.Struct, kw_only=True):
     unsent: int = 0
     explained: int = 0
     ranges: list[list[int]] = []
+    explained_ranges: list[list[int]] = []
     ranges_truncated: bool = False
 
 
@@ -71,6 +72,8 @@ class GapTracker:
             s.reordered += 1
         elif self._fill(s, seq):
             s.reordered += 1
+        elif self._late(s, seq):
+            s.reordered += 1  # told as possibly lost, and it arrived after all
         else:
             s.duplicates += 1
             s.received -= 1
@@ -107,7 +110,17 @@ class GapTracker:
         s.ranges = kept
         s.missing -= n
         s.explained += n
+        if n and len(s.explained_ranges) < _MAX_RANGES:
+            s.explained_ranges.append([lo, hi])
         return n
+
+    @staticmethod
+    def _late(s: SenderGaps, seq: int) -> bool:
+        """`seq` was counted as explained (told lost) and arrived late: it is received."""
+        if s.explained <= 0 or not any(lo <= seq <= hi for lo, hi in s.explained_ranges):
+            return False
+        s.explained -= 1
+        return True
 
     @staticmethod
     def _add_gap(s: SenderGaps, lo: int, hi: int) -> None:

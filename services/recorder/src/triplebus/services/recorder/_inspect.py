@@ -238,6 +238,7 @@ def inspect_log(path: str | Path, *, max_frames: int = 12) -> LogSummary:
     senders: set[str] = set()
     peer_events: list[str] = []
     faults: list[str] = []
+    roles: dict[str, str] = {}
     per_episode: dict[str, list[WireMessage]] = {}
     gaps = GapTracker()
     undecodable = 0
@@ -276,8 +277,10 @@ def inspect_log(path: str | Path, *, max_frames: int = 12) -> LogSummary:
             undecodable += 1
             continue
         sent[msg.header.msg_id] = msg.header.sent_ns
+        if "/status/" in m.topic:
+            roles.setdefault(msg.header.sender, m.topic.split("/")[-2])
         if isinstance(msg, Event):
-            account(gaps, msg.header.sender, msg)
+            account(gaps, m.topic, msg, roles)
             if msg.kind in FAULT_EVENTS:
                 faults.append(f"{_ts(m.log_ns)} {msg.header.sender} {msg.kind}: {msg.message}")
         if isinstance(msg, CameraFrame) and len(frames) < max_frames:

@@ -108,6 +108,7 @@ class McapLog:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema name)
         self.gaps = GapTracker(previous_last)
+        self.roles: dict[str, str] = {}  # sender -> the role its heartbeats came under
         self.info = dict(info or {})
         self.started_ns = time.time_ns()
         self.messages = 0
@@ -220,8 +221,10 @@ class McapLog:
         else:
             sender, publish_ns, seq = h
             self.gaps.observe(sender, seq)
-            if "/event/" in key and (b'"unsent"' in payload or b'"reconnected"' in payload):
-                self._accounted(sender, payload)
+            if "/status/" in key:
+                self.roles.setdefault(sender, key.split("/")[-2])
+            elif "/event/" in key and (b'"unsent"' in payload or b'"reconnected"' in payload):
+                self._accounted(key, payload)
         self._writer.add_message(
             channel_id=cid,
             log_time=log_ns,
@@ -234,7 +237,7 @@ class McapLog:
         if _FRAME_TAG in payload[:32]:
             self._image(key, payload, log_ns, publish_ns, seq)
 
-    def _accounted(self, sender: str, payload: bytes) -> None:
+    def _accounted(self, key: str, payload: bytes) -> None:
         """A node's report of sequence numbers that left a gap for a known reason: one it
         used but never published (`unsent`: a request with no instance to send it to), or
         those it published while cut off the bus (`reconnected`). Accounted for, not lost."""
@@ -242,7 +245,7 @@ class McapLog:
             ev = _event_decoder.decode(payload)
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
-        account(self.gaps, sender, ev)
+        account(self.gaps, key, ev, self.roles)
 
     def _image(self, key: str, payload: bytes, log_ns: int, publish_ns: int, seq: int) -> None:
         """Also write a `CameraFrame` as `foxglove.RawImage` on the recorder's image channel."""
@@ -350,12 +353,32 @@ class McapLog:
             self._stream.close()
 
 
-def account(gaps: GapTracker, sender: str, ev: Event) -> None:
-    """Apply an event's account of `sender`'s gaps (see `McapLog._accounted`)."""
-    d = ev.detail
-    if ev.kind == "unsent" and isinstance(d.get("seq"), int):
+_MAX_EXPLAINED = 1_000_000
+"""The most numbers one `reconnected` event may explain (a node publishes far fewer in a
+partition of any length this deployment survives); a wider claim is ignored."""
+
+
+def account(gaps: GapTracker, key: str, ev: Event, roles: dict[str, str]) -> bool:
+    """Apply an event's account of its sender's gaps (see `McapLog._accounted`), if it is
+    the sender's own: on `event/<role>/<sender>`, with `<role>` the one the sender's
+    heartbeats came under (`roles`, sender -> role; the access table lets a process publish
+    status only under its own role), and for numbers below the event's own. Another process
+    cannot so explain away a sender's losses. Returns whether it was applied."""
+    sender, seq, d = ev.header.sender, ev.header.seq, ev.detail
+    parts = key.split("/")
+    if len(parts) < 5 or parts[-1] != sender or roles.get(sender) not in (None, parts[-2]):
+        return False
+    if ev.kind == "unsent" and isinstance(d.get("seq"), int) and d["seq"] < seq:
         gaps.observe_unsent(sender, d["seq"])
-    elif ev.kind == "reconnected":
+        return True
+    if ev.kind == "reconnected":
         lo, hi = d.get("lost_seq_from"), d.get("lost_seq_to")
-        if isinstance(lo, int) and isinstance(hi, int):
+        if (
+            isinstance(lo, int)
+            and isinstance(hi, int)
+            and 1 <= lo <= hi == seq - 1
+            and hi - lo < _MAX_EXPLAINED
+        ):
             gaps.observe_explained(sender, lo, hi)
+            return True
+    return False
