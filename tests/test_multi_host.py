@@ -98,8 +98,8 @@ def _running(hosts: Hosts, tmp: Path) -> Iterator[Callable[..., subprocess.Compl
             p.stop()
 
 
-def _inspect(tmp: Path) -> dict[str, Any]:
-    logs = sorted((tmp / "run").glob("*.mcap"))
+def _inspect(tmp: Path, sub: str = "run") -> dict[str, Any]:
+    logs = sorted((tmp / sub).glob("*.mcap"))
     assert len(logs) == 1, logs
     seen = subprocess.run(_cli("inspect", str(logs[0]), "--json"), capture_output=True,
                           text=True, timeout=120)  # fmt: skip
@@ -144,6 +144,18 @@ def test_a_secure_deployment_across_three_hosts(hosts: Hosts, tmp_path: Path) ->
     assert {"sim-0", "sim-1", "solver-0", "supervisor-0"} <= set(summary["nodes"])
     episodes = {e["episode_id"]: e for e in summary["episodes"]}
     assert res.header.episode_id in episodes and len(episodes) >= 2
+    # The recording replays offline: every role answers from the log (the replay backend),
+    # and the episode runs again to the same program.
+    (log,) = sorted((tmp_path / "run").glob("*.mcap"))
+    again = subprocess.run(
+        _cli("demo", "--backend", f"replay:{log}", "--instruction", "Close the gripper.",
+             "--out", str(tmp_path / "replay")),
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    (replayed,) = _inspect(tmp_path / "replay", "")["episodes"]
+    assert replayed["outcome"] == "executed"
+    assert "replay:" in again.stdout and "gripper_ctrl('close')" in again.stdout
 
 
 def test_a_15_s_partition_of_the_roles_host_loses_no_episode(hosts: Hosts, tmp_path: Path) -> None:
