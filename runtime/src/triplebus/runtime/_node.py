@@ -274,15 +274,16 @@ class _Scheduler:
 
 
 class _LinkWatch:
-    """Whether this node has a link to the bus (a router, or another peer), checked on each
-    heartbeat; each change is logged and published as an `Event` (`disconnected`, then
-    `reconnected`), so a deployment's log says when a process was cut off.
+    """Whether a client node has a link to its router, checked on each heartbeat; each change
+    is logged and published as an `Event` (`disconnected`, then `reconnected`), so a
+    deployment's log says when a process was cut off. (Peers on one machine are not watched:
+    there the last process left alone is the normal end of a run, not a cut.)
 
     What the node published while it had no link is lost. The cut is noticed only when Zenoh
     closes the link (after the lease, without traffic), so the `reconnected` event names the
-    sequence numbers that may be lost: from the first one used within `window_s` (twice the
-    lease and a heartbeat) before the cut was noticed, to the one before the event's own. A
-    recorder counts those gaps as explained, not missing.
+    sequence numbers that may be lost: everything after the last status published before
+    `window_s` (twice the lease and a heartbeat) before the cut was noticed, up to the one
+    before the event's own. A recorder counts those gaps as explained, not missing.
     """
 
     def __init__(self, node: Node, window_s: float) -> None:
@@ -295,6 +296,7 @@ class _LinkWatch:
         self.history: deque[tuple[float, int]] = deque(maxlen=4096)
 
     def _linked(self) -> bool:
+        # A client's links are to what it dialled: a router, or a peer that listens for it.
         info = self.node._session.info
         return any(True for _ in info.routers_zid()) or any(True for _ in info.peers_zid())
 
@@ -939,7 +941,11 @@ class Node:
 
         # Zenoh closes a silent link a lease after the cut, give or take its keep-alives: twice
         # the lease (and a beat) before noticing surely covers the cut.
-        links = _LinkWatch(self, 2 * self.config.bus.lease_ms / 1000 + self.config.heartbeat_s)
+        links = (
+            _LinkWatch(self, 2 * self.config.bus.lease_ms / 1000 + self.config.heartbeat_s)
+            if self.config.bus.mode == "client"
+            else None
+        )
         last = 0  # the seq of the last status published
         while not self._stop.wait(self.config.heartbeat_s):
             if self._state == "starting":
@@ -948,7 +954,8 @@ class Node:
             try:
                 # Before this status's header: a `reconnected` event takes the next number
                 # and names the ones before it as possibly lost, never one after it.
-                links.check(last)
+                if links is not None:
+                    links.check(last)
                 header = self.header()
                 self.publish(
                     topic,
