@@ -161,6 +161,22 @@ def _apply_override(tree: dict[str, Any], override: str) -> None:
     node[leaf] = value
 
 
+def _read_toml(path: str | Path, what: str) -> dict[str, Any]:
+    """A TOML file as a table; `what` names it in the typed error (`bus_file`, ...).
+
+    Raises:
+        ConfigError: the file cannot be read or is not TOML.
+    """
+    p = Path(path).expanduser()
+    try:
+        tree: dict[str, Any] = msgspec.toml.decode(p.read_bytes())
+    except OSError as exc:
+        raise ConfigError(f"{what} {p}: {exc.strerror or exc}") from exc
+    except msgspec.DecodeError as exc:
+        raise ConfigError(f"{what} {p} is not valid TOML: {exc}") from exc
+    return tree
+
+
 def _merge_bus_files(tree: dict[str, Any]) -> None:
     """Under every table with a `bus_file` (a NodeConfig: the top level or a `node` table),
     the file's [bus] table is the base of `bus`."""
@@ -168,13 +184,7 @@ def _merge_bus_files(tree: dict[str, Any]) -> None:
         if not isinstance(table, dict) or not table.get("bus_file"):
             continue
         f = Path(str(table["bus_file"])).expanduser()
-        try:
-            other = msgspec.toml.decode(f.read_bytes())
-        except OSError as exc:
-            raise ConfigError(f"bus_file {f}: {exc.strerror or exc}") from exc
-        except msgspec.DecodeError as exc:
-            raise ConfigError(f"bus_file {f} is not valid TOML: {exc}") from exc
-        base = other.get("bus")
+        base = _read_toml(f, "bus_file").get("bus")
         if not isinstance(base, dict):
             raise ConfigError(f"bus_file {f} has no [bus] table")
         own = table.get("bus") or {}

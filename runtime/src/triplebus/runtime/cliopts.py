@@ -13,11 +13,10 @@ from __future__ import annotations
 import argparse
 import os
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import msgspec
-from triplebus.runtime._config import DEFAULT_HUB, NodeConfig, _merge_bus_files
+from triplebus.runtime._config import DEFAULT_HUB, NodeConfig, _merge_bus_files, _read_toml
 from triplebus.runtime.errors import ConfigError
 
 __all__ = ["BUS_CONFIG_ENV", "add_bus_options", "bus_node_config"]
@@ -74,13 +73,7 @@ def add_bus_options(p: argparse.ArgumentParser, *, ns: bool = True, listen: bool
 
 
 def _from_file(path: str) -> dict[str, Any]:
-    p = Path(path).expanduser()
-    try:
-        tree = msgspec.toml.decode(p.read_bytes())
-    except OSError as exc:
-        raise ConfigError(f"bus config {p}: {exc.strerror or exc}") from exc
-    except msgspec.DecodeError as exc:
-        raise ConfigError(f"bus config {p} is not valid TOML: {exc}") from exc
+    tree = _read_toml(path, "bus config")
     node = tree.get("node")
     return dict(node) if isinstance(node, dict) else dict(tree)
 
