@@ -110,7 +110,8 @@ _cache.LlamaRAMCache.cache_size = property(
 """
 """The engine's RAM prompt cache counts only each entry's KV state, but every entry also keeps
 a copy of the logits buffer (n_batch x n_vocab float32: 311 MB with Qwen2.5's 151,936-token
-vocabulary, against a 72 MB state for a 2,500-token prompt). A 2 GiB cache so grew to 18.9 GB
+vocabulary, against a 72 MB state for a 2,500-token prompt; n_ctx x n_vocab, 5 GB, with the
+server's default `logits_all`, which the engine is therefore started without). A 2 GiB cache so grew to 18.9 GB
 and the kernel killed the engine. This patch, applied in the engine before it starts, counts
 what an entry holds, so `prompt_cache_mb` bounds the memory the cache really takes."""
 
@@ -161,6 +162,10 @@ class Engine:
             python, "-c", LAUNCH, "--model", str(model), "--model_alias", alias,
             "--host", host, "--port", str(self.port), "--n_ctx", str(n_ctx),
             "--n_threads", str(n_threads),
+            # The server's default keeps the logits of every prompt token: no role asks for
+            # logprobs, and with Qwen2.5's 151,936-token vocabulary that made each cached
+            # prompt state ~5 GB, larger than the whole prompt cache, so nothing was reused.
+            "--logits_all", "false",
         ]  # fmt: skip
         if prompt_cache_mb:
             args += ["--cache", "true", "--cache_type", "ram",
