@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import re
 
 import jsonschema
 import pytest
 from role_requests import H, requests, scene
-from triplebus.agents.simplifier.prompt import PROMPT, parse_answer
+from triplebus.agents.simplifier.prompt import PROMPT, parse_answer, task_pattern
 from triplebus.llm import LLMConfigError, LLMMalformedResponse
-from triplebus.schemas import SimplifyRequest
+from triplebus.schemas import ObjectObservation, SceneObservation, SimplifyRequest
 
 GOOD = {"tasks": ["Pick up block1."], "unresolved": [], "cannot": ""}
 
@@ -112,3 +113,109 @@ def test_v2_examples_are_answers_the_parser_and_schema_accept() -> None:
         jsonschema.validate(json.loads(line), schema)
         assert parse_answer(line).tasks or parse_answer(line).cannot
     assert "Examples" not in user.content  # all of it before the scene, for the prompt cache
+
+
+# --- v3: the answer schema admits only the templated forms with the scene's names --------
+
+
+def _scene_of(names: list[str]) -> SceneObservation:
+    return SceneObservation(
+        header=H,
+        scene="observable",
+        objects=[
+            ObjectObservation(
+                name=n, kind="mug" if n.endswith("_mug") else "block", position=(0.5, 0.0, 0.44)
+            )
+            for n in names
+        ],
+    )
+
+
+def _matches(task: str, s: SceneObservation) -> bool:
+    return re.fullmatch(task_pattern(s), task) is not None
+
+
+def test_v3_examples_use_only_the_forms_and_names_the_schema_admits() -> None:
+    """Each worked example, in a scene of the objects it names, passes its own grammar."""
+    system, _ = PROMPT.render(requests()["simplifier"], version="v3")
+    lines = system.content.split("Examples (", 1)[1].splitlines()
+    names: list[str] = []
+    checked = 0
+    for line in lines:
+        if line.startswith("Scene objects:"):
+            names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
+        if line.startswith('{"tasks"'):
+            answer = json.loads(line)
+            jsonschema.validate(answer, _v3_schema(_scene_of(names)))
+            checked += len(answer["tasks"])
+            names = []  # each example names its own scene (or none: gripper moves)
+    assert checked == 10
+
+
+def _v3_schema(s: SceneObservation) -> dict[str, object]:
+    schema = PROMPT.response_schema(
+        SimplifyRequest(header=H, instruction="x", scene=s), version="v3"
+    )
+    assert schema is not None
+    return schema
+
+
+@pytest.mark.parametrize(
+    "task",
+    [
+        "Open the gripper.",
+        "Reset the robot to its home pose.",
+        "Move the gripper 0.12 m left.",
+        "Move the gripper to 0.05 m up of block1.",
+        "Pick up block1.",
+        "Place block1 0.10 m forward of black_mug.",
+        "Stack block1 on block4.",
+        "Put block1 into black_mug.",
+        "Place block1 in the middle of block4 and black_mug.",
+        "Measure the mass of block1.",
+        "Pick up the lightest of block1, block4 and black_mug.",
+        "Stack the heaviest of block1 and block4 on black_mug.",
+        "Say: I cannot move block4, it is fixed to the table.",
+    ],
+)
+def test_v3_admits_each_form_with_scene_names(task: str) -> None:
+    assert _matches(task, scene())
+
+
+@pytest.mark.parametrize(
+    ("task", "why"),
+    [
+        ("Pick up apple_block.", "a name the scene does not have"),
+        ("Stack yellow_block on block1.", "a name the scene does not have"),
+        ("Pick up the block that has the same color as a sunflower.", "a description"),
+        ("Place block1 on black_mug.", "not one of the forms"),
+        ("pick up block1.", "not one of the forms"),
+        ("Put block1 into block4.", "only mugs go after 'into'"),
+        ("Move the gripper 0.2 m right.", "two decimals"),
+        ("Move the gripper 0.10 m sideways.", "not a direction"),
+        ('Say: "quoted".', "a quote inside the JSON string"),
+        ("Pick up block1. Then open the gripper.", "two tasks in one"),
+    ],
+)
+def test_v3_refuses_what_small_models_wrote(task: str, why: str) -> None:
+    assert not _matches(task, scene()), why
+
+
+def test_v3_schema_carries_the_pattern_and_other_versions_keep_the_plain_one() -> None:
+    req = requests()["simplifier"]
+    v3 = PROMPT.call(req, version="v3").response_schema
+    assert v3 is not None
+    jsonschema.Draft202012Validator.check_schema(v3)
+    assert v3["properties"]["tasks"]["items"]["pattern"] == task_pattern(req.scene)
+    jsonschema.validate({**GOOD, "tasks": ["Pick up block1."]}, v3)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**GOOD, "tasks": ["Pick up block2."]}, v3)
+    for version in ("v1", "v2"):
+        assert PROMPT.call(req, version=version).response_schema == PROMPT.response_schema()
+
+
+def test_v3_without_objects_admits_only_gripper_tasks() -> None:
+    empty = _scene_of([])
+    assert _matches("Close the gripper.", empty)
+    assert not _matches("Pick up block1.", empty)
+    jsonschema.Draft202012Validator.check_schema(_v3_schema(empty))

@@ -6,7 +6,9 @@ tests/llm_engine.py); the timeouts below cover the test body, not that one-time 
 
 from __future__ import annotations
 
+import contextlib
 import json
+import re
 import shutil
 import socket
 import subprocess
@@ -20,10 +22,21 @@ import jsonschema
 import pytest
 from busproc import free_port
 from llm_engine import MODEL_NAME, engine
+from triplebus.agents.simplifier.prompt import PROMPT as SIMPLIFIER_PROMPT
+from triplebus.agents.simplifier.prompt import task_pattern
 from triplebus.agents.summarizer.prompt import CRITIC_PROMPT
-from triplebus.llm import LLMCall, OpenAIBackend
+from triplebus.llm import LLMCall, LLMTruncated, OpenAIBackend
 from triplebus.runtime import BusConfig, Node, NodeConfig
-from triplebus.schemas import ChatMessage, ModelConfig, ModelInfo, ModelInfoRequest
+from triplebus.schemas import (
+    ChatMessage,
+    Header,
+    ModelConfig,
+    ModelInfo,
+    ModelInfoRequest,
+    ObjectObservation,
+    SceneObservation,
+    SimplifyRequest,
+)
 from triplebus.services.llm import LLMServiceConfig, ModelFileInvalid, read_gguf, serve_model
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240, func_only=True)]
@@ -163,3 +176,144 @@ def test_the_engine_prompt_cache_counts_what_its_entries_hold(smollm2: tuple[str
     out = subprocess.run([python, "-c", probe], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["1", str(1000 + 600_000 + 12)]
+
+
+
+_PREFIX_HIT = re.compile(r"(\d+) prefix-match hit, remaining \d+ prompt tokens to eval")
+_EVALUATED = re.compile(r"prompt eval time =\s*[0-9.]+ ms /\s*(\d+) tokens")
+
+
+def test_a_role_prompt_comes_back_from_the_cache_after_another_role_called(
+    smollm2: tuple[str, str],
+) -> None:
+    """Two roles alternate on one engine: the first role's next call starts from its stored
+    prompt. With the server's default (`logits_all`) each stored state carried the logits of
+    every prompt token (2,048 x 49,152 floats, 403 MB, for SmolLM2 here), more than this
+    256 MB cache, so nothing was kept; the engine now runs without them."""
+    python, model = smollm2
+    cfg = LLMServiceConfig(
+        node=NodeConfig(role="llm"), model_file=model, python=python, n_ctx=2048,
+        model_name=MODEL_NAME, prompt_cache_mb=256,
+    )  # fmt: skip
+    rules = " ".join(f"Rule {i}: name every object by its exact scene name." for i in range(40))
+    prompts = [
+        ("You turn requests into robot tasks. " + rules, "Pick up the red block."),
+        ("You write robot code. " + rules, "Open the gripper."),
+        ("You turn requests into robot tasks. " + rules, "Stack the blue block on the mug."),
+    ]
+    served = serve_model(cfg)
+    hits: list[tuple[int, int]] = []
+    try:
+        backend = OpenAIBackend(
+            ModelConfig(backend="openai", model=MODEL_NAME, base_url=served.engine.base_url,
+                        max_tokens=4, timeout_s=60)
+        )  # fmt: skip
+        with backend:
+            for system, user in prompts:
+                with contextlib.suppress(LLMTruncated):  # 4 tokens of answer are plenty
+                    backend.complete(
+                        LLMCall(role="test", messages=[ChatMessage(role="system", content=system),
+                                                       ChatMessage(role="user", content=user)])
+                    )  # fmt: skip
+                # What the engine logged for this call: the prefix it reused (only once it
+                # holds a state, so not on call 1) and the tokens it evaluated.
+                reused = int(_PREFIX_HIT.findall(served.engine.tail)[-1]) if hits else 0
+                hits.append((reused, int(_EVALUATED.findall(served.engine.tail)[-1])))
+    finally:
+        served.engine.stop()
+    print("prefix reused / evaluated per call:", hits)
+    (_, first), (second_reused, _), (third_reused, third_left) = hits
+    assert first > 400 and second_reused < 10  # a long prompt, then another role's
+    assert third_reused > 400 and third_left < 30  # only the new request was evaluated
+
+_STRING = re.compile(r'"((?:[^"\\]|\\.)*)"')
+_GRAMMAR_CHECK = """
+import json, sys
+import llama_cpp
+from llama_cpp.llama_grammar import LlamaGrammar
+model = llama_cpp.Llama(model_path=sys.argv[1], vocab_only=True, verbose=False)
+grammar = LlamaGrammar.from_json_schema(sys.stdin.read(), verbose=False)
+vocab = llama_cpp.llama_model_get_vocab(model._model.model)
+sys.exit(0 if llama_cpp.llama_sampler_init_grammar(vocab, grammar._grammar.encode(), b"root") else 1)
+"""
+
+
+def _engine_accepts(python: str, model: str, schema: dict[str, object]) -> bool:
+    """Whether the engine turns `schema` into a grammar its sampler can parse.
+
+    The server converts a schema in Python and llama.cpp parses the result only when the
+    request samples: a grammar it cannot parse ends the whole server there.
+    """
+    done = subprocess.run(
+        [python, "-c", _GRAMMAR_CHECK, model], input=json.dumps(schema), capture_output=True,
+        text=True, timeout=60,
+    )  # fmt: skip
+    return done.returncode == 0
+
+
+def _scene() -> SceneObservation:
+    objs = [("red_block", "block", "red"), ("yellow_block", "block", "yellow"),
+            ("blue_block", "block", "blue"), ("black_mug", "mug", "black"),
+            ("white_mug", "mug", "white")]  # fmt: skip
+    return SceneObservation(
+        header=Header(msg_id="test/1", sender="test", sent_ns=1, seq=1),
+        scene="observable",
+        objects=[
+            ObjectObservation(name=n, kind=k, color=c, position=(0.5, 0.1 * i - 0.2, 0.44))
+            for i, (n, k, c) in enumerate(objs)
+        ],
+        gripper_pos=(0.45, 0.0, 0.24),
+    )
+
+
+def test_the_simplifier_v3_grammar_keeps_smollm2_to_the_scene_names(
+    smollm2: tuple[str, str],
+) -> None:
+    """Under the v3 schema the real model writes only the scene's names in the task forms.
+
+    The instructions describe objects the way LDIP does ("apple colored"), which small models
+    copied into invented names (`apple_block`) under the plain schema.
+    """
+    python, model = smollm2
+    scene = _scene()
+    requests = [
+        SimplifyRequest(header=scene.header, instruction=text, scene=scene)
+        for text in (
+            "Put the apple colored block into the night colored mug.",
+            "Stack the lemon colored cube on the sky colored cube, then move 10cm to your left.",
+        )
+    ]
+    schema = SIMPLIFIER_PROMPT.response_schema(requests[0], version="v3")
+    assert schema is not None and _engine_accepts(python, model, schema)
+    escaped_dot = {"type": "string", "pattern": r"^Open the gripper\.$"}  # what v3 avoids
+    assert not _engine_accepts(python, model, escaped_dot)  # the check above can fail
+
+    cfg = LLMServiceConfig(
+        node=NodeConfig(role="llm"), model_file=model, python=python, n_ctx=4096,
+        model_name=MODEL_NAME,
+    )  # fmt: skip
+    served = serve_model(cfg)
+    written: list[str] = []
+    try:
+        backend = OpenAIBackend(
+            ModelConfig(
+                backend="openai", model=MODEL_NAME, base_url=served.engine.base_url,
+                json_schema=True, json_format="json_object", max_tokens=160, timeout_s=120,
+            )
+        )  # fmt: skip
+        with backend:
+            for req in requests:
+                try:
+                    text = backend.complete(SIMPLIFIER_PROMPT.call(req, version="v3")).text
+                except LLMTruncated as cut:
+                    text = cut.raw  # cut off, but what it wrote was still constrained
+                print(f"{req.instruction!r} -> {text!r}")
+                # Every complete string of the tasks array (a cut-off one has no closing quote).
+                tasks_part = text.split('"tasks"', 1)[1].split("]", 1)[0]
+                written += [json.loads(f'"{t}"') for t in _STRING.findall(tasks_part)]
+    finally:
+        served.engine.stop()
+    assert written  # the model wrote tasks
+    pattern = task_pattern(scene)
+    for task in written:
+        assert re.fullmatch(pattern, task), task

@@ -74,6 +74,9 @@ class RolePrompt(Generic[R]):
         fields: the placeholders its templates may use.
         values: the placeholder texts for one request.
         schema: JSON Schema of the answer for structured output; None for free text (code).
+        schema_for: the answer's schema for one request and template version, where it
+            depends on them (the simplifier's v3 admits only the scene's object names); its
+            None falls back to `schema`.
         shrink: a smaller request for a prompt that does not fit the model's context window
             (one step, e.g. one demonstration fewer), or None when nothing more can go.
     """
@@ -84,6 +87,7 @@ class RolePrompt(Generic[R]):
     fields: frozenset[str]
     values: Callable[[R], dict[str, str]]
     schema: dict[str, Any] | None = None
+    schema_for: Callable[[R, str], dict[str, Any] | None] | None = None
     shrink: Callable[[R], R | None] | None = None
 
     def version_label(self, version: str = "v1", *, prompt_dir: str | Path | None = None) -> str:
@@ -148,7 +152,7 @@ class RolePrompt(Generic[R]):
             messages=self.render(request, version=version, prompt_dir=prompt_dir),
             request=request,
             params=dict(params or {}),
-            response_schema=self.response_schema(),
+            response_schema=self.response_schema(request, version),
         )
 
     def fitted_call(
@@ -191,8 +195,17 @@ class RolePrompt(Generic[R]):
             "`max_tokens`, or fewer demonstrations (the supervisor's `k`).",
         )
 
-    def response_schema(self) -> dict[str, Any] | None:
-        """A copy of the answer's JSON Schema (callers may change it freely)."""
+    def response_schema(
+        self, request: R | None = None, version: str = "v1"
+    ) -> dict[str, Any] | None:
+        """The answer's JSON Schema for `request` and `version` (a copy: change it freely).
+
+        Without a request, or where `schema_for` has none for it, the role's `schema`.
+        """
+        if request is not None and self.schema_for is not None:
+            specific = self.schema_for(request, version)
+            if specific is not None:
+                return specific
         return copy.deepcopy(self.schema)
 
     def _template(self, version: str, prompt_dir: str | Path | None) -> _Template:

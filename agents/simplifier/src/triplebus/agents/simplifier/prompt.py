@@ -2,18 +2,87 @@
 
 Templates: `prompts/simplifier.<version>.md` beside this module, placeholders `{{scene}}` and
 `{{instruction}}`. The answer is JSON: `{"tasks": [...], "unresolved": [...], "cannot": ""}`.
+
+From v3 on, each task must match `task_pattern(scene)`: one of the templated task forms with
+every object slot an exact name from the request's scene. A server that constrains output
+by the schema (llama.cpp turns a `pattern` into its grammar) then cannot write a name the
+scene does not have; small models otherwise write descriptions as names (`apple_block`).
 """
 
 from __future__ import annotations
 
+import re
+from typing import Any
+
 import msgspec
 from triplebus.llm import LLMMalformedResponse
 from triplebus.llm.prompting import RolePrompt, json_answer, render_scene, strict_object
-from triplebus.schemas import SimplifyRequest
+from triplebus.schemas import SceneObservation, SimplifyRequest
 
-__all__ = ["PROMPT", "SimplifierAnswer", "parse_answer"]
+__all__ = ["PROMPT", "SCENE_NAMED_VERSIONS", "SimplifierAnswer", "parse_answer", "task_pattern"]
 
 _STRS = {"type": "array", "items": {"type": "string"}}
+
+SCENE_NAMED_VERSIONS = frozenset({"v3"})
+"""Template versions whose answer schema admits only the scene's names (`task_pattern`)."""
+
+# Written for llama.cpp's grammar as well as for regex engines: its converter copies a
+# backslash escape such as `\.` into the grammar, whose parser then refuses it ("unknown
+# escape") and the server dies, so a literal dot is `[.]` and names are spelled literally.
+_DOT = "[.]"
+_DISTANCE = f"[0-9]{_DOT}[0-9]{{2}}"
+_DIRECTION = "(forward|backward|left|right|up|down)"
+# What a "Say:" task may hold: words and punctuation, never a quote or a backslash (the
+# pattern sits inside a JSON string).
+_SENTENCE = "[A-Za-z0-9 ,;:'()-]+"
+_NAME = re.compile(r"[A-Za-z0-9_]+")
+
+
+def _alternatives(names: list[str]) -> str:
+    return "(" + "|".join(names) + ")"
+
+
+def task_pattern(scene: SceneObservation) -> str:
+    """The regular expression (anchored) that every v3 task matches in this scene.
+
+    The forms are those the v2/v3 templates teach; an object slot takes an exact scene name,
+    or "the lightest/heaviest of A, B and C" over scene names where the choice depends on
+    masses still to be measured. Only mugs go after "into". A name that is not plain letters,
+    digits and underscores cannot be written in this grammar, so it is left out.
+    """
+    d, r = _DISTANCE, _DIRECTION
+    forms = [
+        "Open the gripper",
+        "Close the gripper",
+        "Reset the robot to its home pose",
+        f"Move the gripper {d} m {r}",
+        f"Say: {_SENTENCE}",
+    ]
+    names = sorted({o.name for o in scene.objects if _NAME.fullmatch(o.name)})
+    if names:
+        n = _alternatives(names)
+        obj = f"({n}|the (lightest|heaviest) of {n}(, {n})* and {n})"
+        forms += [
+            f"Move the gripper to {d} m {r} of {obj}",
+            f"Pick up {obj}",
+            f"Place {obj} {d} m {r} of {obj}",
+            f"Stack {obj} on {obj}",
+            f"Place {obj} in the middle of {obj} and {obj}",
+            f"Measure the mass of {n}",
+        ]
+        mugs = sorted({o.name for o in scene.objects if o.kind == "mug" and o.name in names})
+        if mugs:
+            forms.append(f"Put {obj} into {_alternatives(mugs)}")
+    return "^(" + "|".join(forms) + f"){_DOT}$"
+
+
+def _schema_for(req: SimplifyRequest, version: str) -> dict[str, Any] | None:
+    if version not in SCENE_NAMED_VERSIONS:
+        return None
+    task = {"type": "string", "pattern": task_pattern(req.scene)}
+    return strict_object(
+        {"tasks": {"type": "array", "items": task}, "unresolved": _STRS, "cannot": {"type": "string"}}
+    )
 
 
 def _values(req: SimplifyRequest) -> dict[str, str]:
@@ -27,6 +96,7 @@ PROMPT: RolePrompt[SimplifyRequest] = RolePrompt(
     fields=frozenset({"scene", "instruction"}),
     values=_values,
     schema=strict_object({"tasks": _STRS, "unresolved": _STRS, "cannot": {"type": "string"}}),
+    schema_for=_schema_for,
 )
 
 
