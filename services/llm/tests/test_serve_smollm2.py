@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import re
 import shutil
 import socket
@@ -178,19 +179,24 @@ def test_the_engine_prompt_cache_counts_what_its_entries_hold(smollm2: tuple[str
     assert out.stdout.split() == ["1", str(1000 + 600_000 + 12)]
 
 
-
 _PREFIX_HIT = re.compile(r"(\d+) prefix-match hit, remaining \d+ prompt tokens to eval")
 _EVALUATED = re.compile(r"prompt eval time =\s*[0-9.]+ ms /\s*(\d+) tokens")
+_ACCESS = '"POST /v1/chat/completions HTTP/1.1"'
 
 
 def test_a_role_prompt_comes_back_from_the_cache_after_another_role_called(
-    smollm2: tuple[str, str],
+    smollm2: tuple[str, str], caplog: pytest.LogCaptureFixture
 ) -> None:
     """Two roles alternate on one engine: the first role's next call starts from its stored
     prompt. With the server's default (`logits_all`) each stored state carried the logits of
     every prompt token (2,048 x 49,152 floats, 403 MB, for SmolLM2 here), more than this
     256 MB cache, so nothing was kept; the engine now runs without them."""
     python, model = smollm2
+    caplog.set_level(logging.DEBUG, logger="triplebus.llm.engine")  # every engine line
+
+    def engine_lines() -> list[str]:
+        return [m.removeprefix("engine: ") for m in caplog.messages if m.startswith("engine: ")]
+
     cfg = LLMServiceConfig(
         node=NodeConfig(role="llm"), model_file=model, python=python, n_ctx=2048,
         model_name=MODEL_NAME, prompt_cache_mb=256,
@@ -202,29 +208,38 @@ def test_a_role_prompt_comes_back_from_the_cache_after_another_role_called(
         ("You turn requests into robot tasks. " + rules, "Stack the blue block on the mug."),
     ]
     served = serve_model(cfg)
-    hits: list[tuple[int, int]] = []
     try:
         backend = OpenAIBackend(
             ModelConfig(backend="openai", model=MODEL_NAME, base_url=served.engine.base_url,
                         max_tokens=4, timeout_s=60)
         )  # fmt: skip
         with backend:
-            for system, user in prompts:
+            for n, (system, user) in enumerate(prompts, start=1):
                 with contextlib.suppress(LLMTruncated):  # 4 tokens of answer are plenty
                     backend.complete(
                         LLMCall(role="test", messages=[ChatMessage(role="system", content=system),
                                                        ChatMessage(role="user", content=user)])
                     )  # fmt: skip
-                # What the engine logged for this call: the prefix it reused (only once it
-                # holds a state, so not on call 1) and the tokens it evaluated.
-                reused = int(_PREFIX_HIT.findall(served.engine.tail)[-1]) if hits else 0
-                hits.append((reused, int(_EVALUATED.findall(served.engine.tail)[-1])))
+                # The engine's output reaches the log through a pipe, maybe after the reply:
+                # wait for this call's access line, which the server writes after the rest.
+                deadline = time.monotonic() + 30
+                while sum(_ACCESS in line for line in engine_lines()) < n:
+                    assert time.monotonic() < deadline, "the engine logged no access line"
+                    time.sleep(0.05)
     finally:
         served.engine.stop()
+    calls = "\n".join(engine_lines()).split(_ACCESS)[: len(prompts)]
+    # Per call: the prefix it reused (logged once the engine holds a state, so not on call 1)
+    # and the prompt tokens it evaluated.
+    hits = [
+        (int(m.group(1)) if (m := _PREFIX_HIT.search(c)) else 0, int(_EVALUATED.findall(c)[-1]))
+        for c in calls
+    ]
     print("prefix reused / evaluated per call:", hits)
     (_, first), (second_reused, _), (third_reused, third_left) = hits
     assert first > 400 and second_reused < 10  # a long prompt, then another role's
     assert third_reused > 400 and third_left < 30  # only the new request was evaluated
+
 
 _STRING = re.compile(r'"((?:[^"\\]|\\.)*)"')
 _GRAMMAR_CHECK = """
@@ -234,7 +249,8 @@ from llama_cpp.llama_grammar import LlamaGrammar
 model = llama_cpp.Llama(model_path=sys.argv[1], vocab_only=True, verbose=False)
 grammar = LlamaGrammar.from_json_schema(sys.stdin.read(), verbose=False)
 vocab = llama_cpp.llama_model_get_vocab(model._model.model)
-sys.exit(0 if llama_cpp.llama_sampler_init_grammar(vocab, grammar._grammar.encode(), b"root") else 1)
+sampler = llama_cpp.llama_sampler_init_grammar(vocab, grammar._grammar.encode(), b"root")
+sys.exit(0 if sampler else 1)
 """
 
 

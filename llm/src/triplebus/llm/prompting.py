@@ -205,7 +205,7 @@ class RolePrompt(Generic[R]):
         if request is not None and self.schema_for is not None:
             specific = self.schema_for(request, version)
             if specific is not None:
-                return specific
+                return copy.deepcopy(specific)  # it may share parts with `schema`
         return copy.deepcopy(self.schema)
 
     def _template(self, version: str, prompt_dir: str | Path | None) -> _Template:

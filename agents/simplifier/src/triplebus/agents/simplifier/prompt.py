@@ -81,7 +81,11 @@ def _schema_for(req: SimplifyRequest, version: str) -> dict[str, Any] | None:
         return None
     task = {"type": "string", "pattern": task_pattern(req.scene)}
     return strict_object(
-        {"tasks": {"type": "array", "items": task}, "unresolved": _STRS, "cannot": {"type": "string"}}
+        {
+            "tasks": {"type": "array", "items": task},
+            "unresolved": _STRS,
+            "cannot": {"type": "string"},
+        }
     )
 
 

@@ -109,11 +109,12 @@ _cache.LlamaRAMCache.cache_size = property(
 )
 """
 """The engine's RAM prompt cache counts only each entry's KV state, but every entry also keeps
-a copy of the logits buffer (n_batch x n_vocab float32: 311 MB with Qwen2.5's 151,936-token
-vocabulary, against a 72 MB state for a 2,500-token prompt; n_ctx x n_vocab, 5 GB, with the
-server's default `logits_all`, which the engine is therefore started without). A 2 GiB cache so grew to 18.9 GB
-and the kernel killed the engine. This patch, applied in the engine before it starts, counts
-what an entry holds, so `prompt_cache_mb` bounds the memory the cache really takes."""
+a copy of the logits buffer: n_batch x n_vocab float32, 311 MB with Qwen2.5's 151,936-token
+vocabulary (against a 72 MB state for a 2,500-token prompt), and n_ctx x n_vocab, 5 GB, with
+the server's default `logits_all` (which the engine is therefore started without). Counted
+the engine's way, a 2 GiB cache grew to 18.9 GB and the kernel killed the engine. This patch,
+applied in the engine before it starts, counts what an entry holds, so `prompt_cache_mb`
+bounds the memory the cache really takes."""
 
 LAUNCH = (
     CACHE_ACCOUNTING
