@@ -330,3 +330,72 @@ def test_no_room_for_a_longer_answer_leaves_the_cut_off_as_the_error() -> None:
     with pytest.raises(LLMTruncated):
         client.ask(CRITIC_PROMPT, req)
     assert len(backend.calls) == 1  # nothing was sent that could not fit
+
+
+# A loop as Qwen2.5-Coder-1.5B wrote it until its 2,048-token budget ran out (LDIP1_v1 #116).
+_LOOP = (
+    "".join(
+        f"{n}. Place the red block on the yellow block.\n```python\n"
+        "ref_pos, _ = pri.get_obj_pose('yellow_block')\n"
+        "pri.move(ref_pos + np.array([0.0, 0.0, 0.18]), ref_quat)\n"
+        "pri.gripper_ctrl('open')\n```\n\n"
+        f"{n + 1}. Stack the blue block on top.\n```python\npri.grab('blue_block')\n"
+        "pri.move(ref_pos + np.array([0.0, 0.0, 0.1]), ref_quat)\npri.gripper_ctrl('open')\n```\n\n"
+        for n in range(20, 32, 2)
+    )
+    + "32. Place the red block on the yel"
+)
+
+
+@pytest.mark.parametrize(
+    ("text", "repeating"),
+    [
+        (_LOOP, True),
+        ("pri.grab('a')\n" * 7 + "pri.gr", True),  # one line, again and again
+        # a long program cut off: every step names other objects, nothing repeats three times
+        ("".join(f"pri.grab('block{i}')\npri.move(p{i}, q)\n" for i in range(30)) + "pri.", False),
+        ("```python\npri.grab('a')\npri.grab('a')\npri.mo", False),  # twice is not a loop
+        ("", False),
+    ],
+)
+def test_a_cut_off_answer_that_loops_is_told_apart(text: str, repeating: bool) -> None:
+    cut = LLMTruncated(model="m", max_tokens=10, got=text)
+    assert cut.repeating is repeating
+    assert ("a larger budget would not end it" in str(cut)) is repeating
+
+
+class Looping(FakeBackend):
+    """Loops until the budget runs out, whatever the budget."""
+
+    def complete(self, call: LLMCall) -> LLMReply:
+        self.calls.append(call)
+        raise LLMTruncated(
+            model=self.model, max_tokens=10, got=_LOOP, prompt_tokens=900, completion_tokens=10
+        )
+
+
+def test_a_looping_answer_is_not_asked_again_and_the_error_says_what_it_cost() -> None:
+    records: list[ExchangeRecord] = []
+    backend = Looping(model("m"))
+    client = LLMClient(model("m"), on_exchange=records.append, factory=lambda c: backend)
+    req = CritiqueRequest(header=H, proposal=SkillProposal(header=H), original_code="pri.x()")
+    with pytest.raises(LLMTruncated) as ei:
+        client.ask(CRITIC_PROMPT, req)
+    assert ei.value.repeating and len(backend.calls) == 1 and len(records) == 1
+    assert (ei.value.usage.calls, ei.value.usage.prompt_tokens) == (1, 900)
+    assert ei.value.usage.latency_s >= records[0].latency_s
+    # replayed from its log, the loop is recognised again and takes the same path
+    replay = LLMClient(
+        model("r"), factory=lambda c: ReplayBackend([r.to_message(H) for r in records])
+    )
+    with pytest.raises(LLMTruncated) as again:
+        replay.ask(CRITIC_PROMPT, req)
+    assert again.value.repeating
+
+
+def test_a_request_cut_off_twice_reports_both_calls_in_its_error() -> None:
+    tiny = Terse(msgspec.structs.replace(model("m"), max_tokens=20))
+    req = CritiqueRequest(header=H, proposal=SkillProposal(header=H), original_code="pri.x()")
+    with pytest.raises(LLMTruncated) as ei:
+        LLMClient(tiny.cfg, factory=lambda c: tiny).ask(CRITIC_PROMPT, req)
+    assert ei.value.usage.calls == 2 and not ei.value.repeating

@@ -268,6 +268,8 @@ def test_cut_off_answer_is_malformed(server: ChatServer, backend_for: Any) -> No
     assert "max_tokens" in str(ei.value)
     assert ei.value.raw == '{"tasks": ["Pick'
     assert isinstance(ei.value, LLMTruncated) and ei.value.max_tokens == 3
+    # what the cut-off call cost, as the server reported it
+    assert (ei.value.prompt_tokens, ei.value.completion_tokens) == (11, 7)
     with pytest.raises(LLMTruncated) as per_call:  # the budget the call itself asked for
         b.complete(call(params={"max_tokens": 7}))
     assert per_call.value.max_tokens == 7

@@ -107,3 +107,44 @@ def test_a_run_that_recovered_from_cut_off_answers_replays_from_its_log() -> Non
     replay = LLMClient(ModelConfig(), factory=lambda c: ReplayBackend(log))
     again = Solver(bus, replay, check_attempts=2).handle(req)
     assert again.code == first.code == "pri.reset_robot()\n"
+
+
+def test_the_calls_of_cut_off_answers_are_counted_in_the_result() -> None:
+    """Two cut-offs (the answer and its retry) then a program: three calls, all counted."""
+    bus = FakeBus("solver")
+    client = LLMClient(ModelConfig(), factory=lambda c: CutOffFirst())  # type: ignore[arg-type,return-value]
+    req = SolveRequest(
+        header=bus.header(),
+        instruction="reset",
+        tasks=["reset the robot"],
+        scene=SceneObservation(header=bus.header(), scene="observable"),
+    )
+    result = Solver(bus, client, check_attempts=2).handle(req)
+    assert result.code == "pri.reset_robot()\n" and result.llm_usage.calls == 3
+
+
+class LoopsFirst(TwoTries):
+    """Loops until cut off until told; then a short program."""
+
+    def complete(self, call: LLMCall) -> LLMReply:
+        assert isinstance(call.request, SolveRequest)
+        self.requests.append(call.request)
+        if not call.request.feedback:
+            raise LLMTruncated(model=self.model, max_tokens=10, got="pri.grab('a')\n" * 9 + "pri")
+        return LLMReply(text="```python\npri.reset_robot()\n```", model=self.model, backend="x")
+
+
+def test_a_looping_answer_is_told_so_and_not_asked_with_a_larger_budget() -> None:
+    bus = FakeBus("solver")
+    backend = LoopsFirst()
+    client = LLMClient(ModelConfig(), factory=lambda c: backend)  # type: ignore[arg-type,return-value]
+    req = SolveRequest(
+        header=bus.header(),
+        instruction="reset",
+        tasks=["reset the robot"],
+        scene=SceneObservation(header=bus.header(), scene="observable"),
+    )
+    result = Solver(bus, client, check_attempts=2).handle(req)
+    assert result.code == "pri.reset_robot()\n" and result.llm_usage.calls == 2
+    assert len(backend.requests) == 2  # the loop, then the answer to the feedback
+    assert "repeated the same steps over and over" in backend.requests[1].feedback

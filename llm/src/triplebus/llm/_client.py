@@ -27,13 +27,14 @@ from typing import TYPE_CHECKING, Any, Protocol, TypeVar, runtime_checkable
 import msgspec
 from triplebus.llm._errors import (
     LLMConfigError,
+    LLMError,
     LLMMalformedResponse,
     LLMTruncated,
 )
 from triplebus.llm._factory import make_backend
 from triplebus.llm._secrets import LLMSecrets
 from triplebus.llm._types import LLMBackend, LLMCall, LLMReply
-from triplebus.schemas import ChatMessage, Header, LLMExchange, Message, ModelConfig
+from triplebus.schemas import ChatMessage, Header, LLMExchange, LLMUsage, Message, ModelConfig
 
 if TYPE_CHECKING:
     from triplebus.llm.prompting import RolePrompt
@@ -218,8 +219,9 @@ class LLMClient:
 
         When the config knows the model's context window (`context_tokens`), the request is
         shrunk by the prompt's `shrink` until prompt and answer fit. An answer cut off at its
-        token budget is asked for once more with twice the budget; the reply's `latency_s`
-        then covers both calls.
+        token budget is asked for once more with twice the budget (not when it was repeating
+        itself, `LLMTruncated.repeating`); the reply's usage then covers both calls. An error
+        carries what the request cost in its `usage`, so a role that asks again can count it.
 
         Raises:
             LLMConfigError: no template for this version, a request of another type, or a
@@ -232,12 +234,19 @@ class LLMClient:
         fit = functools.partial(
             prompt.fitted_call, request, context_tokens=cfg.context_tokens, version=version
         )
+        first_call = fit(max_tokens=budget, params=params)  # nothing is spent if this fails
         t0 = time.monotonic()
         try:
-            return self.complete(fit(max_tokens=budget, params=params), prompt_version=label)
+            return self.complete(first_call, prompt_version=label)
         except LLMTruncated as cut:
-            # (A replayed log repeats a recorded cut-off as one; the recorded retry follows.)
-            budget, first = cut.max_tokens or budget, cut
+            first = cut
+            _charged(cut, t0, calls=1)
+            if cut.repeating:
+                raise  # the model was looping: a larger budget would only buy more copies
+            budget = cut.max_tokens or budget
+        except LLMError as e:
+            _charged(e, t0, calls=1)
+            raise
         # Cut off at its budget: ask once more with twice the budget (the first attempt is on
         # the record as a failed exchange), the request shrunk further if the window needs it.
         # A second cut-off reaches the role.
@@ -246,9 +255,17 @@ class LLMClient:
             retry = fit(max_tokens=2 * budget, params=bigger)
         except LLMConfigError:
             raise first from None  # no room for a longer answer: the cut-off is the news
-        reply = self.complete(retry, prompt_version=label)
+        try:
+            reply = self.complete(retry, prompt_version=label)
+        except LLMError as e:
+            _charged(e, t0, calls=2, earlier=first)
+            raise
         return msgspec.structs.replace(
-            reply, latency_s=time.monotonic() - t0, calls=reply.calls + 1
+            reply,
+            latency_s=time.monotonic() - t0,
+            calls=reply.calls + 1,
+            prompt_tokens=reply.prompt_tokens + first.prompt_tokens,
+            completion_tokens=reply.completion_tokens + first.completion_tokens,
         )
 
     def swap(self, cfg: ModelConfig) -> ModelConfig:
@@ -362,3 +379,18 @@ class LLMClient:
 def _close(backend: LLMBackend) -> None:
     if isinstance(backend, _Closable):
         backend.close()
+
+
+def _charged(
+    err: LLMError, t0: float, *, calls: int, earlier: LLMTruncated | None = None
+) -> LLMError:
+    """`err`, with what the failed request cost since `t0` as its `usage` (tokens as far as
+    the server reported them for cut-off answers)."""
+    cut_offs = [e for e in (earlier, err) if isinstance(e, LLMTruncated)]
+    err.usage = LLMUsage(
+        calls=calls,
+        latency_s=time.monotonic() - t0,
+        prompt_tokens=sum(c.prompt_tokens for c in cut_offs),
+        completion_tokens=sum(c.completion_tokens for c in cut_offs),
+    )
+    return err

@@ -18,7 +18,10 @@ all three in its message, so a log line alone tells the operator how to proceed.
 
 from __future__ import annotations
 
+import re
+
 from triplebus.runtime.errors import ConfigError, TriplebusError
+from triplebus.schemas import LLMUsage
 
 __all__ = [
     "LLMConfigError",
@@ -59,6 +62,9 @@ class LLMError(TriplebusError):
         self.expected = expected
         self.got = got
         self.hint = hint
+        # What the failed request cost (set by `LLMClient.ask`), so a role that asks again
+        # still accounts for the calls that came to nothing.
+        self.usage = LLMUsage()
 
 
 class LLMConfigError(LLMError, ConfigError):
@@ -145,20 +151,59 @@ class LLMMalformedResponse(LLMError):
 class LLMTruncated(LLMMalformedResponse):
     """The answer stopped at its token budget (`finish_reason = "length"`).
 
-    `LLMClient.ask` asks once more with a larger budget before this reaches a role.
+    `LLMClient.ask` asks once more with a larger budget before this reaches a role, unless the
+    answer was repeating itself (`repeating`): then more tokens would only buy more copies.
 
     Attributes:
         max_tokens: the budget the answer ran into.
+        repeating: the cut-off text ends in the same lines three times over (`repeats_at_end`).
+        prompt_tokens, completion_tokens: what the server reported for the call (0: nothing).
     """
 
-    def __init__(self, *, model: str, max_tokens: int, got: str) -> None:
+    def __init__(
+        self,
+        *,
+        model: str,
+        max_tokens: int,
+        got: str,
+        prompt_tokens: int = 0,
+        completion_tokens: int = 0,
+    ) -> None:
+        self.repeating = repeats_at_end(got)
         super().__init__(
             what=f"answer of model {model!r}",
             expected=f"a complete answer within max_tokens={max_tokens}",
             got=got,
-            hint="The answer was cut off: raise `max_tokens` in the role's model config.",
+            hint="The answer repeated the same lines until it was cut off: a larger budget "
+            "would not end it; lower the temperature or swap models."
+            if self.repeating
+            else "The answer was cut off: raise `max_tokens` in the role's model config.",
         )
         self.max_tokens = max_tokens
+        self.prompt_tokens, self.completion_tokens = prompt_tokens, completion_tokens
+
+
+_COUNTER = re.compile(r"^(#\s*)?\d+[.)]\s")  # "26. " or "# 26. ": a numbered step
+
+
+def repeats_at_end(text: str, *, times: int = 3, max_period: int = 60) -> bool:
+    """Whether `text`, cut off mid-answer, ends in one block of lines repeated `times` times.
+
+    Lines are compared stripped and with a leading step number masked, since a looping model
+    keeps counting ("26. Stack ...", "27. Stack ..."); other digits count (`block1` is not
+    `block2`). Blank lines and the last, unfinished line are ignored.
+    Small models caught in a loop wrote the same three steps until the budget ran out (Qwen
+    1.5B, 2,048 tokens, 163 s); no loop repeats a whole block exactly by chance.
+    """
+    lines = [_COUNTER.sub("#. ", ln.strip()) for ln in text.splitlines()[:-1]]
+    lines = [ln for ln in lines if ln]
+    for period in range(1, max_period + 1):
+        if len(lines) < times * period:
+            break
+        tail = lines[-period:]
+        if all(lines[-(k + 1) * period : len(lines) - k * period] == tail for k in range(times)):
+            return True
+    return False
 
 
 class ReplayMiss(LLMError):

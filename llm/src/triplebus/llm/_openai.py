@@ -311,7 +311,14 @@ class OpenAIBackend:
                 hint="The model refused or answered with a tool call; rephrase or swap models.",
             )
         if choice.finish_reason == "length":
-            raise LLMTruncated(model=self.model, max_tokens=max_tokens, got=choice.message.content)
+            used = completion.usage
+            raise LLMTruncated(
+                model=self.model,
+                max_tokens=max_tokens,
+                got=choice.message.content,
+                prompt_tokens=used.prompt_tokens if used else 0,
+                completion_tokens=used.completion_tokens if used else 0,
+            )
         return choice.message.content, completion.model, completion.usage
 
 

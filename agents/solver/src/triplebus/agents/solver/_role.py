@@ -52,6 +52,7 @@ class Solver:
                 usage += reply.usage()  # a refused generation's call counts too
                 answer = parse_answer(reply.text)
             except LLMMalformedResponse as unusable:
+                usage += unusable.usage  # cut off or refused: the calls still cost their time
                 if attempt == self.check_attempts - 1:
                     raise
                 # Say what was wrong with the answer, as with the check's refusals below, after
@@ -83,7 +84,9 @@ class Solver:
 def _to_model(unusable: LLMMalformedResponse) -> str:
     """What was wrong with an answer, in words for the model (the errors' hints are for the
     operator: "raise `max_tokens`")."""
-    if isinstance(unusable, LLMTruncated):
+    if isinstance(unusable, LLMTruncated) and unusable.repeating:
+        what = "it repeated the same steps over and over until it was cut off"
+    elif isinstance(unusable, LLMTruncated):
         what = "it was too long and was cut off before the program ended"
     else:
         what = f"{unusable.summary}: expected {unusable.expected}"
