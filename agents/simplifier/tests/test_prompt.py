@@ -135,9 +135,12 @@ def _matches(task: str, s: SceneObservation) -> bool:
     return re.fullmatch(task_pattern(s), task) is not None
 
 
-def test_v3_examples_use_only_the_forms_and_names_the_schema_admits() -> None:
+@pytest.mark.parametrize(("version", "tasks"), [("v3", 10), ("v4", 13)])
+def test_v3_examples_use_only_the_forms_and_names_the_schema_admits(
+    version: str, tasks: int
+) -> None:
     """Each worked example, in a scene of the objects it names, passes its own grammar."""
-    system, _ = PROMPT.render(requests()["simplifier"], version="v3")
+    system, _ = PROMPT.render(requests()["simplifier"], version=version)
     lines = system.content.split("Examples (", 1)[1].splitlines()
     names: list[str] = []
     checked = 0
@@ -146,15 +149,15 @@ def test_v3_examples_use_only_the_forms_and_names_the_schema_admits() -> None:
             names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
         if line.startswith('{"tasks"'):
             answer = json.loads(line)
-            jsonschema.validate(answer, _v3_schema(_scene_of(names)))
+            jsonschema.validate(answer, _v3_schema(_scene_of(names), version))
             checked += len(answer["tasks"])
             names = []  # each example names its own scene (or none: gripper moves)
-    assert checked == 10
+    assert checked == tasks
 
 
-def _v3_schema(s: SceneObservation) -> dict[str, object]:
+def _v3_schema(s: SceneObservation, version: str = "v3") -> dict[str, object]:
     schema = PROMPT.response_schema(
-        SimplifyRequest(header=H, instruction="x", scene=s), version="v3"
+        SimplifyRequest(header=H, instruction="x", scene=s), version=version
     )
     assert schema is not None
     return schema
