@@ -135,12 +135,9 @@ def _matches(task: str, s: SceneObservation) -> bool:
     return re.fullmatch(task_pattern(s), task) is not None
 
 
-@pytest.mark.parametrize(("version", "tasks"), [("v3", 10), ("v4", 13)])
-def test_v3_examples_use_only_the_forms_and_names_the_schema_admits(
-    version: str, tasks: int
-) -> None:
+def test_v3_examples_use_only_the_forms_and_names_the_schema_admits() -> None:
     """Each worked example, in a scene of the objects it names, passes its own grammar."""
-    system, _ = PROMPT.render(requests()["simplifier"], version=version)
+    system, _ = PROMPT.render(requests()["simplifier"], version="v3")
     lines = system.content.split("Examples (", 1)[1].splitlines()
     names: list[str] = []
     checked = 0
@@ -149,15 +146,15 @@ def test_v3_examples_use_only_the_forms_and_names_the_schema_admits(
             names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
         if line.startswith('{"tasks"'):
             answer = json.loads(line)
-            jsonschema.validate(answer, _v3_schema(_scene_of(names), version))
+            jsonschema.validate(answer, _v3_schema(_scene_of(names)))
             checked += len(answer["tasks"])
             names = []  # each example names its own scene (or none: gripper moves)
-    assert checked == tasks
+    assert checked == 10
 
 
-def _v3_schema(s: SceneObservation, version: str = "v3") -> dict[str, object]:
+def _v3_schema(s: SceneObservation) -> dict[str, object]:
     schema = PROMPT.response_schema(
-        SimplifyRequest(header=H, instruction="x", scene=s), version=version
+        SimplifyRequest(header=H, instruction="x", scene=s), version="v3"
     )
     assert schema is not None
     return schema

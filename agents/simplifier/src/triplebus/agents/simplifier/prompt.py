@@ -23,7 +23,7 @@ __all__ = ["PROMPT", "SCENE_NAMED_VERSIONS", "SimplifierAnswer", "parse_answer",
 
 _STRS = {"type": "array", "items": {"type": "string"}}
 
-SCENE_NAMED_VERSIONS = frozenset({"v3", "v4"})
+SCENE_NAMED_VERSIONS = frozenset({"v3"})
 """Template versions whose answer schema admits only the scene's names (`task_pattern`)."""
 
 # Written for llama.cpp's grammar as well as for regex engines: its converter copies a
