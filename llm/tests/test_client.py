@@ -22,6 +22,7 @@ from triplebus.llm import (
     OpenAIBackend,
     ReplayBackend,
 )
+from triplebus.llm._errors import LOOPING
 from triplebus.llm.prompting import estimate_tokens
 from triplebus.schemas import (
     ChatMessage,
@@ -356,12 +357,18 @@ _LOOP = (
         ("".join(f"pri.grab('block{i}')\npri.move(p{i}, q)\n" for i in range(30)) + "pri.", False),
         ("```python\npri.grab('a')\npri.grab('a')\npri.mo", False),  # twice is not a loop
         ("", False),
+        # other ways of numbering the steps of a loop
+        ("".join(f"Step {n}: Open the gripper.\n" for n in range(5)) + "Step 5:", True),
+        ("".join(f"**{n}.** Close the gripper.\n" for n in range(5)) + "**5", True),
+        # closing brackets are not a loop; three whole copies are, even without a cut line
+        ('{"a": {"b": {"c": {"d": 1\n}\n}\n}\n}\n', False),
+        ("pri.grab('a')\n" * 3, True),
     ],
 )
 def test_a_cut_off_answer_that_loops_is_told_apart(text: str, repeating: bool) -> None:
     cut = LLMTruncated(model="m", max_tokens=10, got=text)
     assert cut.repeating is repeating
-    assert ("a larger budget would not end it" in str(cut)) is repeating
+    assert (LOOPING in str(cut)) is repeating
 
 
 class Looping(FakeBackend):
@@ -374,23 +381,45 @@ class Looping(FakeBackend):
         )
 
 
-def test_a_looping_answer_is_not_asked_again_and_the_error_says_what_it_cost() -> None:
+def test_a_looping_answer_is_asked_again_and_the_error_says_what_it_cost() -> None:
+    """Looping is no reason to skip the retry (the retry completed two of three such answers
+    in the Qwen runs); a loop cut off twice reaches the role marked as one, with both calls'
+    cost, and its exchanges carry the tokens the server reported."""
     records: list[ExchangeRecord] = []
     backend = Looping(model("m"))
     client = LLMClient(model("m"), on_exchange=records.append, factory=lambda c: backend)
     req = CritiqueRequest(header=H, proposal=SkillProposal(header=H), original_code="pri.x()")
     with pytest.raises(LLMTruncated) as ei:
         client.ask(CRITIC_PROMPT, req)
-    assert ei.value.repeating and len(backend.calls) == 1 and len(records) == 1
-    assert (ei.value.usage.calls, ei.value.usage.prompt_tokens) == (1, 900)
-    assert ei.value.usage.latency_s >= records[0].latency_s
-    # replayed from its log, the loop is recognised again and takes the same path
+    assert ei.value.repeating and len(backend.calls) == 2 and len(records) == 2
+    assert (ei.value.usage.calls, ei.value.usage.prompt_tokens) == (2, 1800)
+    assert ei.value.usage.latency_s >= records[0].latency_s + records[1].latency_s
+    assert [(r.prompt_tokens, r.completion_tokens) for r in records] == [(900, 10), (900, 10)]
+    # replayed from its log, the recorded decision is taken again, with the recorded tokens
     replay = LLMClient(
         model("r"), factory=lambda c: ReplayBackend([r.to_message(H) for r in records])
     )
     with pytest.raises(LLMTruncated) as again:
         replay.ask(CRITIC_PROMPT, req)
-    assert again.value.repeating
+    assert again.value.repeating and again.value.usage.prompt_tokens == 1800
+
+
+def test_a_replay_takes_the_recorded_loop_decision_not_a_new_one() -> None:
+    """A recorded cut-off that was not called looping stays so, whatever its text says now."""
+    req = CritiqueRequest(header=H, proposal=SkillProposal(header=H), original_code="pri.x()")
+    records: list[ExchangeRecord] = []
+    backend = Looping(model("m"))
+    with pytest.raises(LLMTruncated):
+        LLMClient(model("m"), on_exchange=records.append, factory=lambda c: backend).ask(
+            CRITIC_PROMPT, req
+        )
+    # as a log of an older version would have it: the same text, no looping in the error
+    older = [
+        msgspec.structs.replace(r.to_message(H), error="LLMTruncated: cut off") for r in records
+    ]
+    with pytest.raises(LLMTruncated) as ei:
+        LLMClient(model("r"), factory=lambda c: ReplayBackend(older)).ask(CRITIC_PROMPT, req)
+    assert not ei.value.repeating
 
 
 def test_a_request_cut_off_twice_reports_both_calls_in_its_error() -> None:

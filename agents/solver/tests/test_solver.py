@@ -134,7 +134,8 @@ class LoopsFirst(TwoTries):
         return LLMReply(text="```python\npri.reset_robot()\n```", model=self.model, backend="x")
 
 
-def test_a_looping_answer_is_told_so_and_not_asked_with_a_larger_budget() -> None:
+def test_a_looping_answer_is_told_so() -> None:
+    """Cut off looping twice (the answer and its retry): the model hears it was looping."""
     bus = FakeBus("solver")
     backend = LoopsFirst()
     client = LLMClient(ModelConfig(), factory=lambda c: backend)  # type: ignore[arg-type,return-value]
@@ -145,6 +146,6 @@ def test_a_looping_answer_is_told_so_and_not_asked_with_a_larger_budget() -> Non
         scene=SceneObservation(header=bus.header(), scene="observable"),
     )
     result = Solver(bus, client, check_attempts=2).handle(req)
-    assert result.code == "pri.reset_robot()\n" and result.llm_usage.calls == 2
-    assert len(backend.requests) == 2  # the loop, then the answer to the feedback
-    assert "repeated the same steps over and over" in backend.requests[1].feedback
+    assert result.code == "pri.reset_robot()\n" and result.llm_usage.calls == 3
+    assert len(backend.requests) == 3  # the loop, its retry, then the answer to the feedback
+    assert "repeated the same steps over and over" in backend.requests[2].feedback

@@ -192,6 +192,9 @@ class LLMClient:
                 latency,
                 response=e.raw if isinstance(e, LLMMalformedResponse) else "",
                 error=f"{type(e).__name__}: {e}",
+                tokens=(e.prompt_tokens, e.completion_tokens)
+                if isinstance(e, LLMTruncated)
+                else (0, 0),
             )
             raise
         latency = time.monotonic() - t0
@@ -219,9 +222,9 @@ class LLMClient:
 
         When the config knows the model's context window (`context_tokens`), the request is
         shrunk by the prompt's `shrink` until prompt and answer fit. An answer cut off at its
-        token budget is asked for once more with twice the budget (not when it was repeating
-        itself, `LLMTruncated.repeating`); the reply's usage then covers both calls. An error
-        carries what the request cost in its `usage`, so a role that asks again can count it.
+        token budget is asked for once more with twice the budget; the reply's usage then
+        covers both calls. An error carries what the request cost in its `usage`, so a role
+        that asks again can count it.
 
         Raises:
             LLMConfigError: no template for this version, a request of another type, or a
@@ -239,10 +242,10 @@ class LLMClient:
         try:
             return self.complete(first_call, prompt_version=label)
         except LLMTruncated as cut:
+            # Asked again even when it was looping: in the Qwen runs two of three answers the
+            # check called looping were completed by the retry.
             first = cut
             _charged(cut, t0, calls=1)
-            if cut.repeating:
-                raise  # the model was looping: a larger budget would only buy more copies
             budget = cut.max_tokens or budget
         except LLMError as e:
             _charged(e, t0, calls=1)
@@ -341,6 +344,7 @@ class LLMClient:
         reply: LLMReply | None = None,
         response: str = "",
         error: str = "",
+        tokens: tuple[int, int] = (0, 0),
     ) -> None:
         if self._on_exchange is None:
             return
@@ -368,8 +372,8 @@ class LLMClient:
                 response=reply.text if reply else response,
                 error=error,
                 latency_s=latency,
-                prompt_tokens=reply.prompt_tokens if reply else 0,
-                completion_tokens=reply.completion_tokens if reply else 0,
+                prompt_tokens=reply.prompt_tokens if reply else tokens[0],
+                completion_tokens=reply.completion_tokens if reply else tokens[1],
                 prompt_version=pv,
                 request=call.request,
             )

@@ -151,12 +151,14 @@ class LLMMalformedResponse(LLMError):
 class LLMTruncated(LLMMalformedResponse):
     """The answer stopped at its token budget (`finish_reason = "length"`).
 
-    `LLMClient.ask` asks once more with a larger budget before this reaches a role, unless the
-    answer was repeating itself (`repeating`): then more tokens would only buy more copies.
+    `LLMClient.ask` asks once more with a larger budget before this reaches a role.
 
     Attributes:
         max_tokens: the budget the answer ran into.
-        repeating: the cut-off text ends in the same lines three times over (`repeats_at_end`).
+        repeating: the cut-off text ends in the same lines three times over (`repeats_at_end`),
+            so the role can tell the model it was looping rather than too long. A replay
+            passes the recorded decision, so a later change of the test cannot change the
+            feedback a recorded run gave.
         prompt_tokens, completion_tokens: what the server reported for the call (0: nothing).
     """
 
@@ -168,14 +170,14 @@ class LLMTruncated(LLMMalformedResponse):
         got: str,
         prompt_tokens: int = 0,
         completion_tokens: int = 0,
+        repeating: bool | None = None,
     ) -> None:
-        self.repeating = repeats_at_end(got)
+        self.repeating = repeats_at_end(got) if repeating is None else repeating
         super().__init__(
             what=f"answer of model {model!r}",
             expected=f"a complete answer within max_tokens={max_tokens}",
             got=got,
-            hint="The answer repeated the same lines until it was cut off: a larger budget "
-            "would not end it; lower the temperature or swap models."
+            hint=f"The answer {LOOPING} until it was cut off: try another prompt version or model."
             if self.repeating
             else "The answer was cut off: raise `max_tokens` in the role's model config.",
         )
@@ -183,20 +185,29 @@ class LLMTruncated(LLMMalformedResponse):
         self.prompt_tokens, self.completion_tokens = prompt_tokens, completion_tokens
 
 
-_COUNTER = re.compile(r"^(#\s*)?\d+[.)]\s")  # "26. " or "# 26. ": a numbered step
+LOOPING = "repeated the same lines"
+"""How an `LLMTruncated` message says the answer was looping (a replay reads it back)."""
+
+# A step number at the start of a line: "26. ", "# 26) ", "- 26. ", "### 26: ", "Step 26: ",
+# "**26.** ". A looping model keeps counting, so the number is masked before comparing.
+_COUNTER = re.compile(r"^[-*#>\s]*(?:step\s*)?\**\d+[.):]\**\s", re.IGNORECASE)
+_WORD = re.compile(r"\w")
 
 
 def repeats_at_end(text: str, *, times: int = 3, max_period: int = 60) -> bool:
     """Whether `text`, cut off mid-answer, ends in one block of lines repeated `times` times.
 
-    Lines are compared stripped and with a leading step number masked, since a looping model
-    keeps counting ("26. Stack ...", "27. Stack ..."); other digits count (`block1` is not
-    `block2`). Blank lines and the last, unfinished line are ignored.
-    Small models caught in a loop wrote the same three steps until the budget ran out (Qwen
-    1.5B, 2,048 tokens, 163 s); no loop repeats a whole block exactly by chance.
+    Lines are compared stripped, with a leading step number masked; other digits count
+    (`block1` is not `block2`). Blank lines, lines without a word character (closing brackets,
+    fences) and an unfinished last line are left out. Qwen 1.5B, looping, wrote the same three
+    steps until its 2,048-token budget ran out (163 s); a program that does one thing three
+    times in a row is the rare case this also flags.
     """
-    lines = [_COUNTER.sub("#. ", ln.strip()) for ln in text.splitlines()[:-1]]
-    lines = [ln for ln in lines if ln]
+    raw = text.splitlines()
+    if raw and not text.endswith("\n"):
+        raw = raw[:-1]  # cut off mid-line
+    lines = [_COUNTER.sub("#. ", ln.strip()) for ln in raw]
+    lines = [ln for ln in lines if _WORD.search(ln)]
     for period in range(1, max_period + 1):
         if len(lines) < times * period:
             break

@@ -19,7 +19,13 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-from triplebus.llm._errors import LLMConfigError, LLMTruncated, ReplayedError, ReplayMiss
+from triplebus.llm._errors import (
+    LOOPING,
+    LLMConfigError,
+    LLMTruncated,
+    ReplayedError,
+    ReplayMiss,
+)
 from triplebus.llm._types import LLMCall, LLMReply
 from triplebus.schemas import ChatMessage, LLMExchange
 
@@ -126,7 +132,12 @@ class ReplayBackend:
             # larger budget) takes the same path as in the recorded run.
             budget = ex.params.get("max_tokens", 0)
             raise LLMTruncated(
-                model=ex.model, max_tokens=budget if isinstance(budget, int) else 0, got=ex.response
+                model=ex.model,
+                max_tokens=budget if isinstance(budget, int) else 0,
+                got=ex.response,
+                prompt_tokens=ex.prompt_tokens,
+                completion_tokens=ex.completion_tokens,
+                repeating=LOOPING in ex.error,  # as the recorded run decided
             )
         if ex.error:
             raise ReplayedError(
