@@ -15,6 +15,15 @@ from triplebus.runtime import FakeBus
 from triplebus.schemas import ModelConfig, SceneObservation, SolveRequest, SolveResult
 
 
+def _reset_request(bus: FakeBus) -> SolveRequest:
+    return SolveRequest(
+        header=bus.header(),
+        instruction="reset",
+        tasks=["reset the robot"],
+        scene=SceneObservation(header=bus.header(), scene="observable"),
+    )
+
+
 class TwoTries:
     name, model = "scripted", "two-tries"
 
@@ -32,12 +41,7 @@ def test_code_refused_by_static_check_is_regenerated_with_the_reason() -> None:
     bus, backend = FakeBus("solver"), TwoTries()
     client = LLMClient(ModelConfig(), role="solver", factory=lambda cfg: backend)  # type: ignore[arg-type,return-value]
     solver = Solver(bus, client, check_attempts=2)
-    req = SolveRequest(
-        header=bus.header(),
-        instruction="reset",
-        tasks=["reset the robot"],
-        scene=SceneObservation(header=bus.header(), scene="observable"),
-    )
+    req = _reset_request(bus)
     res = solver.handle(req)
     assert isinstance(res, SolveResult) and res.code.strip() == "pri.reset_robot()"
     assert "static check refused" in backend.requests[1].feedback
@@ -63,12 +67,7 @@ class ProseFirst(TwoTries):
 def test_an_answer_the_parser_refuses_goes_back_to_the_model_with_the_reason() -> None:
     bus, backend = FakeBus("solver"), ProseFirst()
     client = LLMClient(ModelConfig(), role="solver", factory=lambda cfg: backend)  # type: ignore[arg-type,return-value]
-    req = SolveRequest(
-        header=bus.header(),
-        instruction="reset",
-        tasks=["reset the robot"],
-        scene=SceneObservation(header=bus.header(), scene="observable"),
-    )
+    req = _reset_request(bus)
     res = Solver(bus, client, check_attempts=2).handle(req)
     assert res.code.strip() == "pri.reset_robot()"
     assert "could not be used (malformed solver answer" in backend.requests[1].feedback
@@ -83,11 +82,13 @@ def test_an_answer_the_parser_refuses_goes_back_to_the_model_with_the_reason() -
 class CutOffFirst(TwoTries):
     """Cut off twice (the answer and its retry) until told; then a short program."""
 
+    cut_off = "```python\npri.gr"  # what the model wrote before its budget ran out
+
     def complete(self, call: LLMCall) -> LLMReply:
         assert isinstance(call.request, SolveRequest)
         self.requests.append(call.request)
         if not call.request.feedback:
-            raise LLMTruncated(model=self.model, max_tokens=10, got="```python\npri.gr")
+            raise LLMTruncated(model=self.model, max_tokens=10, got=self.cut_off)
         return LLMReply(text="```python\npri.reset_robot()\n```", model=self.model, backend="x")
 
 
@@ -95,12 +96,7 @@ def test_a_run_that_recovered_from_cut_off_answers_replays_from_its_log() -> Non
     bus = FakeBus("solver")
     records: list[ExchangeRecord] = []
     live = LLMClient(ModelConfig(), on_exchange=records.append, factory=lambda c: CutOffFirst())  # type: ignore[arg-type,return-value]
-    req = SolveRequest(
-        header=bus.header(),
-        instruction="reset",
-        tasks=["reset the robot"],
-        scene=SceneObservation(header=bus.header(), scene="observable"),
-    )
+    req = _reset_request(bus)
     first = Solver(bus, live, check_attempts=2).handle(req)
     assert [r.error.split(":")[0] for r in records] == ["LLMTruncated", "LLMTruncated", ""]
     log = [r.to_message(bus.header()) for r in records]
@@ -113,25 +109,15 @@ def test_the_calls_of_cut_off_answers_are_counted_in_the_result() -> None:
     """Two cut-offs (the answer and its retry) then a program: three calls, all counted."""
     bus = FakeBus("solver")
     client = LLMClient(ModelConfig(), factory=lambda c: CutOffFirst())  # type: ignore[arg-type,return-value]
-    req = SolveRequest(
-        header=bus.header(),
-        instruction="reset",
-        tasks=["reset the robot"],
-        scene=SceneObservation(header=bus.header(), scene="observable"),
-    )
+    req = _reset_request(bus)
     result = Solver(bus, client, check_attempts=2).handle(req)
     assert result.code == "pri.reset_robot()\n" and result.llm_usage.calls == 3
 
 
-class LoopsFirst(TwoTries):
-    """Loops until cut off until told; then a short program."""
+class LoopsFirst(CutOffFirst):
+    """Loops until cut off, twice, until told; then a short program."""
 
-    def complete(self, call: LLMCall) -> LLMReply:
-        assert isinstance(call.request, SolveRequest)
-        self.requests.append(call.request)
-        if not call.request.feedback:
-            raise LLMTruncated(model=self.model, max_tokens=10, got="pri.grab('a')\n" * 9 + "pri")
-        return LLMReply(text="```python\npri.reset_robot()\n```", model=self.model, backend="x")
+    cut_off = "pri.grab('a')\n" * 9 + "pri"
 
 
 def test_a_looping_answer_is_told_so() -> None:
@@ -139,12 +125,7 @@ def test_a_looping_answer_is_told_so() -> None:
     bus = FakeBus("solver")
     backend = LoopsFirst()
     client = LLMClient(ModelConfig(), factory=lambda c: backend)  # type: ignore[arg-type,return-value]
-    req = SolveRequest(
-        header=bus.header(),
-        instruction="reset",
-        tasks=["reset the robot"],
-        scene=SceneObservation(header=bus.header(), scene="observable"),
-    )
+    req = _reset_request(bus)
     result = Solver(bus, client, check_attempts=2).handle(req)
     assert result.code == "pri.reset_robot()\n" and result.llm_usage.calls == 3
     assert len(backend.requests) == 3  # the loop, its retry, then the answer to the feedback

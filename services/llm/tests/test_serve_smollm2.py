@@ -18,6 +18,7 @@ import time
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 import pytest
@@ -38,7 +39,13 @@ from triplebus.schemas import (
     SceneObservation,
     SimplifyRequest,
 )
-from triplebus.services.llm import LLMServiceConfig, ModelFileInvalid, read_gguf, serve_model
+from triplebus.services.llm import (
+    LLMServiceConfig,
+    ModelFileInvalid,
+    ServedModel,
+    read_gguf,
+    serve_model,
+)
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240, func_only=True)]
 
@@ -49,6 +56,28 @@ ROLE_CONFIG = Path(__file__).resolve().parents[3] / "deploy" / "configs" / "role
 def smollm2() -> tuple[str, str]:
     e = engine()
     return e.python, e.model_file
+
+
+@contextlib.contextmanager
+def _served(
+    smollm2: tuple[str, str], service: dict[str, Any], **client: Any
+) -> Iterator[tuple[ServedModel, OpenAIBackend]]:
+    """SmolLM2 on the real engine with these service settings (stopped on leaving), and an
+    OpenAI-compatible client of it with these model settings."""
+    python, model = smollm2
+    served = serve_model(
+        LLMServiceConfig(
+            node=NodeConfig(role="llm"), model_file=model, python=python, model_name=MODEL_NAME,
+            **service,
+        )
+    )  # fmt: skip
+    try:
+        base_url = served.engine.base_url
+        cfg = ModelConfig(backend="openai", model=MODEL_NAME, base_url=base_url, **client)
+        with OpenAIBackend(cfg) as backend:
+            yield served, backend
+    finally:
+        served.engine.stop()
 
 
 @pytest.fixture
@@ -105,41 +134,29 @@ def test_the_service_serves_smollm2_and_announces_it(
 
 def test_constrained_json_chat_completion(smollm2: tuple[str, str]) -> None:
     """`json_format = "json_object"`: llama.cpp's grammar-constrained JSON, schema-valid."""
-    python, model = smollm2
-    cfg = LLMServiceConfig(
-        node=NodeConfig(role="llm"), model_file=model, python=python, n_ctx=2048,
-        model_name=MODEL_NAME,
-    )  # fmt: skip
-    served = serve_model(cfg)
-    try:
+    schema = CRITIC_PROMPT.response_schema()
+    assert schema is not None
+    with _served(
+        smollm2, {"n_ctx": 2048},
+        json_schema=True, json_format="json_object", max_tokens=128, timeout_s=60,
+    ) as (served, backend):  # fmt: skip
         print(f"engine ready in {served.start_s:.1f} s")
-        schema = CRITIC_PROMPT.response_schema()
-        assert schema is not None
-        backend = OpenAIBackend(
-            ModelConfig(
-                backend="openai", model=MODEL_NAME, base_url=served.engine.base_url,
-                json_schema=True, json_format="json_object", max_tokens=128, timeout_s=60,
-            )
-        )  # fmt: skip
-        with backend:
-            call = LLMCall(
-                role="critic",
-                messages=[
-                    ChatMessage(role="system", content="You review robot skills. Answer in JSON."),
-                    ChatMessage(role="user", content="Skill: move_gripper_by(dx, dy, dz). Accept?"),
-                ],
-                response_schema=schema,
-            )
-            reply = backend.complete(call)
-        answer = json.loads(reply.text)
-        jsonschema.validate(answer, schema)
-        tps = reply.completion_tokens / reply.latency_s if reply.latency_s else 0.0
-        print(
-            f"answer {reply.text!r}: {reply.prompt_tokens} prompt + {reply.completion_tokens} "
-            f"completion tokens in {reply.latency_s:.2f} s ({tps:.0f} completion tokens/s)"
+        call = LLMCall(
+            role="critic",
+            messages=[
+                ChatMessage(role="system", content="You review robot skills. Answer in JSON."),
+                ChatMessage(role="user", content="Skill: move_gripper_by(dx, dy, dz). Accept?"),
+            ],
+            response_schema=schema,
         )
-    finally:
-        served.engine.stop()
+        reply = backend.complete(call)
+    answer = json.loads(reply.text)
+    jsonschema.validate(answer, schema)
+    tps = reply.completion_tokens / reply.latency_s if reply.latency_s else 0.0
+    print(
+        f"answer {reply.text!r}: {reply.prompt_tokens} prompt + {reply.completion_tokens} "
+        f"completion tokens in {reply.latency_s:.2f} s ({tps:.0f} completion tokens/s)"
+    )
     assert not served.engine.running()
 
 
@@ -191,43 +208,31 @@ def test_a_role_prompt_comes_back_from_the_cache_after_another_role_called(
     prompt. With the server's default (`logits_all`) each stored state carried the logits of
     every prompt token (2,048 x 49,152 floats, 403 MB, for SmolLM2 here), more than this
     256 MB cache, so nothing was kept; the engine now runs without them."""
-    python, model = smollm2
     caplog.set_level(logging.DEBUG, logger="triplebus.llm.engine")  # every engine line
 
     def engine_lines() -> list[str]:
         return [m.removeprefix("engine: ") for m in caplog.messages if m.startswith("engine: ")]
 
-    cfg = LLMServiceConfig(
-        node=NodeConfig(role="llm"), model_file=model, python=python, n_ctx=2048,
-        model_name=MODEL_NAME, prompt_cache_mb=256,
-    )  # fmt: skip
     rules = " ".join(f"Rule {i}: name every object by its exact scene name." for i in range(40))
     prompts = [
         ("You turn requests into robot tasks. " + rules, "Pick up the red block."),
         ("You write robot code. " + rules, "Open the gripper."),
         ("You turn requests into robot tasks. " + rules, "Stack the blue block on the mug."),
     ]
-    served = serve_model(cfg)
-    try:
-        backend = OpenAIBackend(
-            ModelConfig(backend="openai", model=MODEL_NAME, base_url=served.engine.base_url,
-                        max_tokens=4, timeout_s=60)
-        )  # fmt: skip
-        with backend:
-            for n, (system, user) in enumerate(prompts, start=1):
-                with contextlib.suppress(LLMTruncated):  # 4 tokens of answer are plenty
-                    backend.complete(
-                        LLMCall(role="test", messages=[ChatMessage(role="system", content=system),
-                                                       ChatMessage(role="user", content=user)])
-                    )  # fmt: skip
-                # The engine's output reaches the log through a pipe, maybe after the reply:
-                # wait for this call's access line, which the server writes after the rest.
-                deadline = time.monotonic() + 30
-                while sum(_ACCESS in line for line in engine_lines()) < n:
-                    assert time.monotonic() < deadline, "the engine logged no access line"
-                    time.sleep(0.05)
-    finally:
-        served.engine.stop()
+    service = {"n_ctx": 2048, "prompt_cache_mb": 256}
+    with _served(smollm2, service, max_tokens=4, timeout_s=60) as (_, backend):
+        for n, (system, user) in enumerate(prompts, start=1):
+            with contextlib.suppress(LLMTruncated):  # 4 tokens of answer are plenty
+                backend.complete(
+                    LLMCall(role="test", messages=[ChatMessage(role="system", content=system),
+                                                   ChatMessage(role="user", content=user)])
+                )  # fmt: skip
+            # The engine's output reaches the log through a pipe, maybe after the reply:
+            # wait for this call's access line, which the server writes after the rest.
+            deadline = time.monotonic() + 30
+            while sum(_ACCESS in line for line in engine_lines()) < n:
+                assert time.monotonic() < deadline, "the engine logged no access line"
+                time.sleep(0.05)
     calls = "\n".join(engine_lines()).split(_ACCESS)[: len(prompts)]
     # Per call: the prefix it reused (logged once the engine holds a state, so not on call 1)
     # and the prompt tokens it evaluated.
@@ -304,31 +309,20 @@ def test_the_simplifier_v3_grammar_keeps_smollm2_to_the_scene_names(
     escaped_dot = {"type": "string", "pattern": r"^Open the gripper\.$"}  # what v3 avoids
     assert not _engine_accepts(python, model, escaped_dot)  # the check above can fail
 
-    cfg = LLMServiceConfig(
-        node=NodeConfig(role="llm"), model_file=model, python=python, n_ctx=4096,
-        model_name=MODEL_NAME,
-    )  # fmt: skip
-    served = serve_model(cfg)
     written: list[str] = []
-    try:
-        backend = OpenAIBackend(
-            ModelConfig(
-                backend="openai", model=MODEL_NAME, base_url=served.engine.base_url,
-                json_schema=True, json_format="json_object", max_tokens=160, timeout_s=120,
-            )
-        )  # fmt: skip
-        with backend:
-            for req in requests:
-                try:
-                    text = backend.complete(SIMPLIFIER_PROMPT.call(req, version="v3")).text
-                except LLMTruncated as cut:
-                    text = cut.raw  # cut off, but what it wrote was still constrained
-                print(f"{req.instruction!r} -> {text!r}")
-                # Every complete string of the tasks array (a cut-off one has no closing quote).
-                tasks_part = text.split('"tasks"', 1)[1].split("]", 1)[0]
-                written += [json.loads(f'"{t}"') for t in _STRING.findall(tasks_part)]
-    finally:
-        served.engine.stop()
+    with _served(
+        smollm2, {"n_ctx": 4096},
+        json_schema=True, json_format="json_object", max_tokens=160, timeout_s=120,
+    ) as (_, backend):  # fmt: skip
+        for req in requests:
+            try:
+                text = backend.complete(SIMPLIFIER_PROMPT.call(req, version="v3")).text
+            except LLMTruncated as cut:
+                text = cut.raw  # cut off, but what it wrote was still constrained
+            print(f"{req.instruction!r} -> {text!r}")
+            # Every complete string of the tasks array (a cut-off one has no closing quote).
+            tasks_part = text.split('"tasks"', 1)[1].split("]", 1)[0]
+            written += [json.loads(f'"{t}"') for t in _STRING.findall(tasks_part)]
     assert written  # the model wrote tasks
     pattern = task_pattern(scene)
     for task in written:

@@ -385,11 +385,9 @@ def _close(backend: LLMBackend) -> None:
         backend.close()
 
 
-def _charged(
-    err: LLMError, t0: float, *, calls: int, earlier: LLMTruncated | None = None
-) -> LLMError:
-    """`err`, with what the failed request cost since `t0` as its `usage` (tokens as far as
-    the server reported them for cut-off answers)."""
+def _charged(err: LLMError, t0: float, *, calls: int, earlier: LLMTruncated | None = None) -> None:
+    """Set `err.usage` to what the failed request cost since `t0` (tokens as far as the
+    server reported them for cut-off answers)."""
     cut_offs = [e for e in (earlier, err) if isinstance(e, LLMTruncated)]
     err.usage = LLMUsage(
         calls=calls,
@@ -397,4 +395,3 @@ def _charged(
         prompt_tokens=sum(c.prompt_tokens for c in cut_offs),
         completion_tokens=sum(c.completion_tokens for c in cut_offs),
     )
-    return err
