@@ -10,7 +10,7 @@ from triplebus.agents.simplifier import Simplifier
 from triplebus.agents.solver import Solver
 from triplebus.agents.summarizer import Summarizer
 from triplebus.agents.supervisor import Supervisor, SupervisorConfig
-from triplebus.llm import LLMCall, LLMClient, LLMReply
+from triplebus.llm import LLMCall, LLMClient, LLMReply, LLMTruncated
 from triplebus.runtime import FakeNetwork, NodeConfig
 from triplebus.schemas import (
     EpisodeResult,
@@ -301,3 +301,53 @@ def test_nothing_doable_still_retrieves_by_the_request_and_the_solver_reports_it
         isinstance(solve, SolveRequest) and solve.tasks == [] and solve.cannot == "no purple block"
     )
     assert res.outcome != "error", res.error
+
+
+class CutOffSolver(Scripted):
+    """Every solver answer is cut off at its token budget, as Qwen's long programs were."""
+
+    def complete(self, call: LLMCall) -> LLMReply:
+        if call.role == "solver":
+            self.calls.append(call)
+            raise LLMTruncated(model=self.model, max_tokens=8, got="```python\npri.gr")
+        return super().complete(call)
+
+
+def test_a_solver_that_gives_up_still_reports_its_model_calls() -> None:
+    # Two attempts, each an answer and its retry with twice the budget, all cut off: the
+    # episode is an error, and its solve stage still counts the four calls it waited for.
+    net, backend = FakeNetwork(), CutOffSolver()
+    _pipeline(net, backend)
+    res, _ = _submit(net, CFG)
+    assert res.outcome == "error" and "LLMTruncated" in res.error
+    assert [c.role for c in backend.calls].count("solver") == 4
+    assert res.llm_usage["solve"].calls == 4 and res.llm_usage["solve"].latency_s > 0
+    assert res.llm_usage["simplify"].calls == 1
+
+
+def test_an_answer_the_simplifier_cannot_use_still_counts_its_call() -> None:
+    class Rambling(Scripted):
+        def complete(self, call: LLMCall) -> LLMReply:
+            if call.role == "simplifier":
+                return LLMReply(
+                    text="Sure! Here are the tasks.",
+                    model="m",
+                    backend="b",
+                    prompt_tokens=120,
+                    completion_tokens=7,
+                )
+            return super().complete(call)
+
+    net, backend = FakeNetwork(), Rambling()
+    _pipeline(net, backend)
+    res, _ = _submit(net, CFG)
+    assert res.outcome == "error" and "LLMMalformedResponse" in res.error
+    assert res.llm_usage["simplify"].calls == 1
+    assert (
+        res.llm_usage["simplify"].prompt_tokens,
+        res.llm_usage["simplify"].completion_tokens,
+    ) == (
+        120,
+        7,
+    )
+    assert "solve" not in res.llm_usage

@@ -62,8 +62,9 @@ class LLMError(TriplebusError):
         self.expected = expected
         self.got = got
         self.hint = hint
-        # What the failed request cost (set by `LLMClient.ask`), so a role that asks again
-        # still accounts for the calls that came to nothing.
+        # What the failed request cost (set by `LLMClient.ask`, added to by the role), so a
+        # role that asks again, and the error reply of a role that gives up, still account
+        # for the calls that came to nothing.
         self.usage = LLMUsage()
 
 

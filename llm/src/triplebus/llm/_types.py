@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol, TypeVar
 
 import msgspec
+from triplebus.llm._errors import LLMError
 from triplebus.schemas import ChatMessage, LLMUsage, Message
+
+T = TypeVar("T")
 
 __all__ = ["LLMBackend", "LLMCall", "LLMReply"]
 
@@ -52,6 +56,15 @@ class LLMReply(msgspec.Struct, frozen=True, kw_only=True):
             prompt_tokens=self.prompt_tokens,
             completion_tokens=self.completion_tokens,
         )
+
+    def parse(self, parser: Callable[[str], T]) -> T:
+        """`parser(self.text)`; an `LLMError` it raises (an answer the role cannot use) is
+        charged with this reply's calls, so the role's error reply still reports them."""
+        try:
+            return parser(self.text)
+        except LLMError as exc:
+            exc.usage = self.usage() + exc.usage
+            raise
 
 
 class LLMBackend(Protocol):

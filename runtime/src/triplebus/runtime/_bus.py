@@ -17,7 +17,7 @@ from concurrent.futures import TimeoutError as FutureTimeout
 from typing import Any, Protocol
 
 import msgspec
-from triplebus.schemas import Header, Message, RpcError
+from triplebus.schemas import Header, LLMUsage, Message, RpcError
 from triplebus.schemas.topics import Topic
 
 __all__ = [
@@ -435,7 +435,9 @@ def request_loop(
                 raise Busy(role, inst, reply.message)
             if reply.error_kind == "SchemaMismatch":
                 raise SchemaMismatch(role, inst, reply.message)
-            raise RemoteError(role, inst, reply.error_kind, reply.message, reply.retryable)
+            raise RemoteError(
+                role, inst, reply.error_kind, reply.message, reply.retryable, reply.llm_usage
+            )
         return reply
 
 
@@ -491,12 +493,15 @@ def draining_reply(header: Header, instance: str, state: str) -> RpcError:
 
 
 def error_reply(header: Header, exc: BaseException) -> RpcError:
-    """The typed reply for a handler that raised."""
+    """The typed reply for a handler that raised, with the model calls the error says it
+    cost (an `LLMError`'s `usage`)."""
     from triplebus.runtime.errors import TriplebusError
 
+    usage = getattr(exc, "usage", None)
     return RpcError(
         header=header,
         error_kind=type(exc).__name__,
         message=str(exc) or repr(exc),
         retryable=not isinstance(exc, TriplebusError | ValueError | TypeError),
+        llm_usage=usage if isinstance(usage, LLMUsage) and usage.calls else None,
     )

@@ -17,6 +17,7 @@ Each error says what was expected, what arrived, and what to do next.
 
 from __future__ import annotations
 
+from triplebus.schemas import LLMUsage
 from triplebus.schemas.errors import TriplebusError
 
 __all__ = [
@@ -93,10 +94,21 @@ class PeerLost(RequestError):
 
 
 class RemoteError(RequestError):
-    def __init__(self, role: str, instance: str, error_kind: str, message: str, retryable: bool):
+    """`llm_usage`: the model calls the instance made before it gave up (from its reply)."""
+
+    def __init__(
+        self,
+        role: str,
+        instance: str,
+        error_kind: str,
+        message: str,
+        retryable: bool,
+        llm_usage: LLMUsage | None = None,
+    ):
         super().__init__(f"{role}/{instance} answered {error_kind}: {message}")
         self.role, self.instance = role, instance
         self.error_kind, self.remote_message, self.retryable = error_kind, message, retryable
+        self.llm_usage = llm_usage
 
 
 class SchemaMismatch(RemoteError):

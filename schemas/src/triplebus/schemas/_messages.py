@@ -555,6 +555,9 @@ class RpcError(Message, frozen=True, kw_only=True):
     error_kind: str
     message: str
     retryable: bool = False
+    # The model calls a role made before it gave up (a solver whose every answer was cut
+    # off): they cost the episode their time as much as the calls of a result do.
+    llm_usage: LLMUsage | None = None
 
 
 class Status(Message, frozen=True, kw_only=True):

@@ -29,7 +29,7 @@ class Simplifier:
 
     def handle(self, req: SimplifyRequest) -> SimplifyResult:
         reply = self.client.ask(PROMPT, req, version=self.prompt_version)
-        answer = parse_answer(reply.text)
+        answer = reply.parse(parse_answer)
         return SimplifyResult(
             header=self.bus.header(parent=req),
             tasks=answer.tasks,

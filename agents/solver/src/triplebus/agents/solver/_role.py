@@ -8,6 +8,7 @@ import msgspec
 from triplebus.agents.solver.prompt import PROMPT, parse_answer
 from triplebus.llm import (
     LLMClient,
+    LLMError,
     LLMMalformedResponse,
     LLMRole,
     LLMRoleConfig,
@@ -54,6 +55,7 @@ class Solver:
             except LLMMalformedResponse as unusable:
                 usage += unusable.usage  # cut off or refused: the calls still cost their time
                 if attempt == self.check_attempts - 1:
+                    unusable.usage = usage  # the error reply reports every call of the request
                     raise
                 # Say what was wrong with the answer, as with the check's refusals below, after
                 # whatever the supervisor's feedback already said.
@@ -61,6 +63,9 @@ class Solver:
                     req, feedback=_joined(req.feedback, _to_model(unusable)), attempt=req.attempt
                 )
                 continue
+            except LLMError as failed:  # the endpoint failed: the earlier attempts cost too
+                failed.usage = usage + failed.usage
+                raise
             violations = check_code(answer.code, api_names=api_names)
             if not violations or attempt == self.check_attempts - 1:
                 break

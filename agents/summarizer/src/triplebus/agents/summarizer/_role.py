@@ -40,7 +40,7 @@ class Summarizer:
                 return self._summarize(req)
             case CritiqueRequest():
                 reply = self.client.ask(CRITIC_PROMPT, req, version=self.prompt_version)
-                verdict = parse_critic_answer(reply.text)
+                verdict = reply.parse(parse_critic_answer)
                 return CritiqueResult(
                     header=self.bus.header(parent=req),
                     accept=verdict.accept,
@@ -53,7 +53,7 @@ class Summarizer:
 
     def _summarize(self, req: SummarizeRequest) -> SkillProposal:
         reply = self.client.ask(PROMPT, req, version=self.prompt_version)
-        answer = parse_answer(reply.text)  # gives the demonstration a content id
+        answer = reply.parse(parse_answer)  # gives the demonstration a content id
         return SkillProposal(
             header=self.bus.header(parent=req),
             api=answer.api,

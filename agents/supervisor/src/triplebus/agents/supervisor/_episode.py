@@ -221,6 +221,9 @@ class Supervisor:
                 role, msg, timeout=min(timeout, left), instance=instance, failover=self.cfg.failover
             )
         except RequestError as exc:
+            if isinstance(exc, RemoteError) and exc.llm_usage is not None:
+                # A role that gave up after calling its model: those calls are the stage's too.
+                ep.llm[stage] = ep.llm.get(stage, LLMUsage()) + exc.llm_usage
             # A stage that timed out further on (perception waiting for its render) too.
             late = isinstance(exc, RemoteError) and exc.error_kind == "RequestTimeout"
             outcome = "timeout" if isinstance(exc, RequestTimeout) or late else "error"
