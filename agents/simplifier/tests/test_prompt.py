@@ -131,13 +131,14 @@ def _scene_of(names: list[str]) -> SceneObservation:
     )
 
 
-def _matches(task: str, s: SceneObservation) -> bool:
-    return re.fullmatch(task_pattern(s), task) is not None
+def _matches(task: str, s: SceneObservation, version: str = "v3") -> bool:
+    return re.fullmatch(task_pattern(s, version), task) is not None
 
 
-def test_v3_examples_use_only_the_forms_and_names_the_schema_admits() -> None:
+@pytest.mark.parametrize(("version", "tasks"), [("v3", 10), ("v4", 12)])
+def test_examples_use_only_the_forms_and_names_the_schema_admits(version: str, tasks: int) -> None:
     """Each worked example, in a scene of the objects it names, passes its own grammar."""
-    system, _ = PROMPT.render(requests()["simplifier"], version="v3")
+    system, _ = PROMPT.render(requests()["simplifier"], version=version)
     lines = system.content.split("Examples (", 1)[1].splitlines()
     names: list[str] = []
     checked = 0
@@ -146,15 +147,15 @@ def test_v3_examples_use_only_the_forms_and_names_the_schema_admits() -> None:
             names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
         if line.startswith('{"tasks"'):
             answer = json.loads(line)
-            jsonschema.validate(answer, _v3_schema(_scene_of(names)))
+            jsonschema.validate(answer, _v3_schema(_scene_of(names), version))
             checked += len(answer["tasks"])
             names = []  # each example names its own scene (or none: gripper moves)
-    assert checked == 10
+    assert checked == tasks
 
 
-def _v3_schema(s: SceneObservation) -> dict[str, object]:
+def _v3_schema(s: SceneObservation, version: str = "v3") -> dict[str, object]:
     schema = PROMPT.response_schema(
-        SimplifyRequest(header=H, instruction="x", scene=s), version="v3"
+        SimplifyRequest(header=H, instruction="x", scene=s), version=version
     )
     assert schema is not None
     return schema
@@ -212,6 +213,44 @@ def test_v3_schema_carries_the_pattern_and_other_versions_keep_the_plain_one() -
         jsonschema.validate({**GOOD, "tasks": ["Pick up block2."]}, v3)
     for version in ("v1", "v2"):
         assert PROMPT.call(req, version=version).response_schema == PROMPT.response_schema()
+
+
+@pytest.mark.parametrize(
+    "task",
+    [
+        "Move the gripper 0.10 m left of black_mug.",
+        "Place block1 on block4.",
+        "Place the lightest of block1 and block4 on black_mug.",
+        "Place block1 into black_mug.",
+        "Stack block1 on block4.",
+        "Put block1 into black_mug.",
+        "Place block1 0.10 m forward of black_mug.",
+        "Move the gripper 0.12 m left.",
+    ],
+)
+def test_v4_admits_the_forms_that_begin_like_the_request(task: str) -> None:
+    assert _matches(task, scene(), "v4")
+
+
+@pytest.mark.parametrize(
+    ("task", "why"),
+    [
+        ("Move the gripper to 0.05 m up of block1.", "v3's relative move, which v4 replaced"),
+        ("Place block1 into block4.", "only mugs go after 'into'"),
+        ("Place apple_block on block1.", "a name the scene does not have"),
+        ("Place block1 on.", "no reference"),
+    ],
+)
+def test_v4_refuses(task: str, why: str) -> None:
+    assert not _matches(task, scene(), "v4"), why
+
+
+def test_v4_forms_were_not_in_v3() -> None:
+    """A recorded v3 run replays unchanged: its grammar is the one it was recorded with."""
+    assert not _matches("Place block1 on block4.", scene(), "v3")
+    assert not _matches("Move the gripper 0.10 m left of black_mug.", scene(), "v3")
+    with pytest.raises(ValueError, match="no task grammar"):
+        task_pattern(scene(), "v2")
 
 
 def test_v3_without_objects_admits_only_gripper_tasks() -> None:

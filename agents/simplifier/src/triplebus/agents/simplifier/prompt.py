@@ -3,10 +3,17 @@
 Templates: `prompts/simplifier.<version>.md` beside this module, placeholders `{{scene}}` and
 `{{instruction}}`. The answer is JSON: `{"tasks": [...], "unresolved": [...], "cannot": ""}`.
 
-From v3 on, each task must match `task_pattern(scene)`: one of the templated task forms with
-every object slot an exact name from the request's scene. A server that constrains output
-by the schema (llama.cpp turns a `pattern` into its grammar) then cannot write a name the
-scene does not have; small models otherwise write descriptions as names (`apple_block`).
+From v3 on, each task must match `task_pattern(scene, version)`: one of the templated task
+forms with every object slot an exact name from the request's scene. A server that constrains
+output by the schema (llama.cpp turns a `pattern` into its grammar) then cannot write a name
+the scene does not have; small models otherwise write descriptions as names (`apple_block`).
+
+v4 changes the forms, not the idea. Under a grammar the model commits to a form word by word,
+so a form it wants but cannot write is bent into the nearest one that starts alike: with v3,
+Qwen2.5-Coder-1.5B wrote "Place A on B" as "Place A 0.18 m forward of B", and "move 10 cm left
+of the cup" as a plain "Move the gripper 0.10 m left". v4's forms share their opening words
+with the request kinds they stand for ("Place A on B", "Place A into MUG", "Move the gripper
+D m DIRECTION of OBJECT"), so the choice falls where the request's own words differ.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ __all__ = ["PROMPT", "SCENE_NAMED_VERSIONS", "SimplifierAnswer", "parse_answer",
 
 _STRS = {"type": "array", "items": {"type": "string"}}
 
-SCENE_NAMED_VERSIONS = frozenset({"v3"})
+SCENE_NAMED_VERSIONS = frozenset({"v3", "v4"})
 """Template versions whose answer schema admits only the scene's names (`task_pattern`)."""
 
 # Written for llama.cpp's grammar as well as for regex engines: its converter copies a
@@ -42,14 +49,17 @@ def _alternatives(names: list[str]) -> str:
     return "(" + "|".join(names) + ")"
 
 
-def task_pattern(scene: SceneObservation) -> str:
-    """The regular expression (anchored) that every v3 task matches in this scene.
+def task_pattern(scene: SceneObservation, version: str = "v3") -> str:
+    """The regular expression (anchored) that every task of `version` (v3 or v4) matches in
+    this scene.
 
-    The forms are those the v2/v3 templates teach; an object slot takes an exact scene name,
-    or "the lightest/heaviest of A, B and C" over scene names where the choice depends on
-    masses still to be measured. Only mugs go after "into". A name that is not plain letters,
-    digits and underscores cannot be written in this grammar, so it is left out.
+    The forms are those the template of that version teaches; an object slot takes an exact
+    scene name, or "the lightest/heaviest of A, B and C" over scene names where the choice
+    depends on masses still to be measured. Only mugs go after "into". A name that is not
+    plain letters, digits and underscores cannot be written in this grammar, so it is left out.
     """
+    if version not in SCENE_NAMED_VERSIONS:
+        raise ValueError(f"simplifier {version} has no task grammar; those that do: v3, v4")
     d, r = _DISTANCE, _DIRECTION
     forms = [
         "Open the gripper",
@@ -62,24 +72,29 @@ def task_pattern(scene: SceneObservation) -> str:
     if names:
         n = _alternatives(names)
         obj = f"({n}|the (lightest|heaviest) of {n}(, {n})* and {n})"
+        near = "to " if version == "v3" else ""  # v4: the relative move's words, then "of"
         forms += [
-            f"Move the gripper to {d} m {r} of {obj}",
+            f"Move the gripper {near}{d} m {r} of {obj}",
             f"Pick up {obj}",
             f"Place {obj} {d} m {r} of {obj}",
             f"Stack {obj} on {obj}",
             f"Place {obj} in the middle of {obj} and {obj}",
             f"Measure the mass of {n}",
         ]
+        if version == "v4":
+            forms.append(f"Place {obj} on {obj}")
         mugs = sorted({o.name for o in scene.objects if o.kind == "mug" and o.name in names})
         if mugs:
             forms.append(f"Put {obj} into {_alternatives(mugs)}")
+            if version == "v4":
+                forms.append(f"Place {obj} into {_alternatives(mugs)}")
     return "^(" + "|".join(forms) + f"){_DOT}$"
 
 
 def _schema_for(req: SimplifyRequest, version: str) -> dict[str, Any] | None:
     if version not in SCENE_NAMED_VERSIONS:
         return None
-    task = {"type": "string", "pattern": task_pattern(req.scene)}
+    task = {"type": "string", "pattern": task_pattern(req.scene, version)}
     return strict_object(
         {
             "tasks": {"type": "array", "items": task},
