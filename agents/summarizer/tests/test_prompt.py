@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import json
 
 import jsonschema
@@ -88,3 +89,49 @@ def test_parse_critic() -> None:
         parse_critic_answer('{"accept": "yes", "reason": ""}')
     with pytest.raises(LLMMalformedResponse):
         parse_critic_answer("looks good to me")
+
+
+def _api_source(source: str) -> str:
+    answer = {**GOOD["summarizer"], "api": {"name": "f", "signature": "f()", "doc": "d"}}
+    answer["api"]["source"] = source  # type: ignore[index]
+    api = parse_answer(json.dumps(answer)).api
+    assert api is not None
+    return api.source
+
+
+def test_annotations_are_cut_out_of_a_learned_api_and_nothing_else() -> None:
+    # What Qwen2.5-Coder-1.5B wrote for its first success (the policy check refused it).
+    qwen = (
+        "def f(distance: float) -> None:\n"
+        "    pos, quat = pri.get_current_pose()\n"
+        "    pri.move(pos + np.array([-distance, 0.0, 0.0]), quat)\n"
+    )
+    assert _api_source(qwen) == (
+        "def f(distance):\n"
+        "    pos, quat = pri.get_current_pose()\n"
+        "    pri.move(pos + np.array([-distance, 0.0, 0.0]), quat)\n"
+    )
+    every_kind = (
+        "def f(a: 'str', /, b: list[int] = [1],  # öffnen: a comment stays\n"
+        "      *rest: int, c: dict[str, float] = {}, **more: object) -> (\n"
+        "        tuple[int, int]):\n"
+        "    def inner(x: int)->int:\n"
+        "        return x\n"
+        "    return inner(1), b[0]\n"
+    )
+    cut = _api_source(every_kind)
+    assert "# öffnen: a comment stays" in cut and "b = [1]" in cut and "c = {}" in cut
+    tree = ast.parse(cut)
+    for fn in (n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)):
+        args = fn.args
+        assert fn.returns is None
+        assert all(
+            a is None or a.annotation is None
+            for a in [*args.posonlyargs, *args.args, *args.kwonlyargs, args.vararg, args.kwarg]
+        )
+    assert [a.arg for a in tree.body[0].args.args] == ["b"]  # type: ignore[attr-defined]
+
+
+def test_a_source_that_does_not_parse_is_left_for_the_check() -> None:
+    broken = "def f(x: int:\n    pass"
+    assert _api_source(broken) == broken + "\n"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import msgspec
 import pytest
 from triplebus.agents.simplifier import Simplifier
 from triplebus.agents.solver import Solver
@@ -351,3 +352,22 @@ def test_an_answer_the_simplifier_cannot_use_still_counts_its_call() -> None:
         7,
     )
     assert "solve" not in res.llm_usage
+
+
+def test_a_skill_the_model_annotated_is_learned_without_its_annotations() -> None:
+    class Annotating(Scripted):
+        def complete(self, call: LLMCall) -> LLMReply:
+            reply = super().complete(call)
+            if call.role != "summarizer":
+                return reply
+            text = reply.text.replace(
+                "def close_it():", "def close_it(width: float = 0.0) -> None:"
+            )
+            return msgspec.structs.replace(reply, text=text)
+
+    net, backend = FakeNetwork(), Annotating()
+    seen = _pipeline(net, backend)
+    res, verdicts = _submit(net, CFG)
+    assert res.outcome == "executed" and verdicts[0].accepted, verdicts[0].reasons
+    assert res.learned == ["close_it"]
+    assert seen["append"][0].api.source.startswith("def close_it(width = 0.0):\n")

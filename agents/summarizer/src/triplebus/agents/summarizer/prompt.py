@@ -9,9 +9,12 @@ Templates beside this module: `prompts/summarizer.<version>.md` (placeholders `{
 
 from __future__ import annotations
 
+import ast
 import hashlib
+import io
 import keyword
 import re
+import tokenize
 from typing import Any
 
 import msgspec
@@ -170,8 +173,9 @@ _CRITIC_EXAMPLE = '{"accept": true, "reason": "..."}'
 def parse_answer(text: str) -> SummarizerAnswer:
     """Parse `{"api": {...} | null, "demo": {...} | null, "reason": ""}` into wire types.
 
-    The API becomes a learned `ApiDef` (`builtin=False`); the demonstration gets a content
-    id (`demo-<sha8>`) and lists the API among its `apis`.
+    The API becomes a learned `ApiDef` (`builtin=False`) whose source has its functions'
+    annotations taken out (`_without_annotations`); the demonstration gets a content id
+    (`demo-<sha8>`) and lists the API among its `apis`.
 
     Raises:
         LLMMalformedResponse: not that JSON, an API name that is not a Python identifier, or
@@ -199,7 +203,7 @@ def parse_answer(text: str) -> SummarizerAnswer:
             name=name,
             signature=raw.api.signature.strip(),
             doc=raw.api.doc.strip(),
-            source=raw.api.source.strip() + "\n",
+            source=_without_annotations(raw.api.source.strip()) + "\n",
             builtin=False,
         )
     demo: Demonstration | None = None
@@ -215,6 +219,78 @@ def parse_answer(text: str) -> SummarizerAnswer:
             source="summarizer",
         )
     return SummarizerAnswer(api=api, demo=demo, reason=raw.reason.strip())
+
+
+def _without_annotations(source: str) -> str:
+    """`source` without the argument and return annotations of its functions.
+
+    Models annotate the functions they write (Qwen2.5-Coder: `def move_to(distance: float)
+    -> None:`), and the policy check refuses annotations, which run as code when the function
+    is defined; the two skills its first successes taught were refused for that alone. An
+    annotation does nothing a learned API needs, so it is cut out of the text (its `:` or `->`
+    up to the `,`, `=`, `)` or `:` that ends it, brackets included), comments and layout kept,
+    and the rest goes to the same check. A source that does not parse, or that would not parse
+    once cut, is returned as it came, for the check to report.
+    """
+    try:
+        tree = ast.parse(source)
+        tokens = [
+            t
+            for t in tokenize.generate_tokens(io.StringIO(source).readline)
+            if t.type == tokenize.OP or t.type in (tokenize.NAME, tokenize.NUMBER, tokenize.STRING)
+        ]
+    except (SyntaxError, tokenize.TokenError):
+        return source
+    lines = source.splitlines(keepends=True)
+    line_at = [0]
+    for line in lines:
+        line_at.append(line_at[-1] + len(line))
+
+    def char_at(row: int, col: int) -> int:
+        return line_at[row - 1] + col
+
+    def node_at(node: ast.expr) -> int:  # ast columns count UTF-8 bytes, tokens characters
+        col = len(lines[node.lineno - 1].encode("utf-8")[: node.col_offset].decode("utf-8"))
+        return char_at(node.lineno, col)
+
+    def cut_for(annotation: ast.expr, opener: str) -> tuple[int, int]:
+        at = node_at(annotation)
+        i = max(k for k, t in enumerate(tokens) if t.string == opener and char_at(*t.start) < at)
+        ends = (":",) if opener == "->" else (",", "=", ":")
+        depth, end = 0, char_at(*tokens[i].end)
+        for t in tokens[i + 1 :]:
+            if t.string in ("(", "[", "{"):
+                depth += 1
+            elif t.string in (")", "]", "}"):
+                if depth == 0:
+                    break
+                depth -= 1
+            elif depth == 0 and t.string in ends:
+                break
+            end = char_at(*t.end)
+        start = char_at(*tokens[i].start)
+        if opener == "->":
+            while start > 0 and source[start - 1] in " \t":
+                start -= 1
+        return start, end
+
+    cuts: list[tuple[int, int]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            a = node.args
+            for arg in [*a.posonlyargs, *a.args, *a.kwonlyargs, a.vararg, a.kwarg]:
+                if arg is not None and arg.annotation is not None:
+                    cuts.append(cut_for(arg.annotation, ":"))
+            if node.returns is not None:
+                cuts.append(cut_for(node.returns, "->"))
+    cut = source
+    for start, end in sorted(cuts, reverse=True):
+        cut = cut[:start] + cut[end:]
+    try:
+        ast.parse(cut)
+    except SyntaxError:
+        return source
+    return cut
 
 
 def parse_critic_answer(text: str) -> CriticAnswer:
