@@ -17,7 +17,7 @@ def text(req: SolveRequest | None = None, version: str = "v1") -> str:
     return "\n".join(m.content for m in PROMPT.render(r, version=version))  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("version", ["v1", "v2", "cfr", "fltrnn", "voyager"])
+@pytest.mark.parametrize("version", ["v1", "v2", "v3", "cfr", "fltrnn", "voyager"])
 def test_every_version_renders_system_then_user(version: str) -> None:
     messages = PROMPT.render(requests()["solver"], version=version)  # type: ignore[arg-type]
     assert [m.role for m in messages] == ["system", "user"]
