@@ -135,3 +135,51 @@ def test_annotations_are_cut_out_of_a_learned_api_and_nothing_else() -> None:
 def test_a_source_that_does_not_parse_is_left_for_the_check() -> None:
     broken = "def f(x: int:\n    pass"
     assert _api_source(broken) == broken + "\n"
+
+
+def _unannotated_tree(source: str) -> str:
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            node.returns = None
+            a = node.args
+            for arg in [*a.posonlyargs, *a.args, *a.kwonlyargs, a.vararg, a.kwarg]:
+                if arg is not None:
+                    arg.annotation = None
+    return ast.dump(tree)
+
+
+HOSTILE = [
+    # A lambda as the annotation: its ":" is not the end of the header.
+    "def f() -> lambda: pri.reset_robot()[0]: x",
+    "def f(a: lambda: 1 = 2, b: (lambda q: q)(3) = 4): return a",
+    # Line breaks that str.splitlines knows and the tokenizer does not, before a nested def.
+    "def f(a: int):\n    s = 'x\u2028y\x0c\x85'  # '; pri.reset_robot()\n"
+    "    def g(x: abcde):\n        return x\n    return g",
+    "def f(a: int):\r    return a\r\ndef g(b: int) -> int:\r    return b",
+    # Brackets around an annotation, a string annotation, a default after it.
+    "def f(x: (((int))) = 1, *, y: 'a:b' = 2) -> ((str)): return x",
+]
+
+
+@pytest.mark.parametrize("source", HOSTILE)
+def test_a_cut_source_is_the_same_program_or_the_source_is_left_alone(source: str) -> None:
+    """Whatever the text, what comes out runs exactly the statements that went in."""
+    out = _api_source(source)
+    if out != source.strip() + "\n":
+        assert ast.dump(ast.parse(out)) == _unannotated_tree(source.strip())
+
+
+def test_the_lambda_annotation_goes_whole() -> None:
+    assert _api_source(HOSTILE[0]) == "def f(): x\n"
+
+
+@pytest.mark.parametrize(
+    "source",
+    [
+        "def f(x: " + "(" * 5000 + "1" + ")" * 5000 + "): pass",  # nesting the parser refuses
+        "def f(x: int): pass\n" + "#" * 100_000,  # longer than the check takes
+    ],
+)
+def test_text_the_cut_cannot_handle_is_left_for_the_check(source: str) -> None:
+    assert _api_source(source) == source.strip() + "\n"

@@ -306,6 +306,8 @@ def test_the_simplifier_v3_grammar_keeps_smollm2_to_the_scene_names(
     ]
     schema = SIMPLIFIER_PROMPT.response_schema(requests[0], version="v3")
     assert schema is not None and _engine_accepts(python, model, schema)
+    v4 = SIMPLIFIER_PROMPT.response_schema(requests[0], version="v4")  # its forms parse too
+    assert v4 is not None and v4 != schema and _engine_accepts(python, model, v4)
     escaped_dot = {"type": "string", "pattern": r"^Open the gripper\.$"}  # what v3 avoids
     assert not _engine_accepts(python, model, escaped_dot)  # the check above can fail
 

@@ -1,7 +1,8 @@
 """The solver's prompts, its answer and the parser every backend's reply goes through.
 
 Templates: `prompts/solver.<version>.md` beside this module (`v1` is Triple-S, `v2` Triple-S
-for small models, `v3` v2 with the conventions its programs broke; `cfr`, `fltrnn` and `voyager` are the baselines' prompts), placeholders
+for small models, `v3` v2 with the conventions its programs broke; `cfr`, `fltrnn` and
+`voyager` are the baselines' prompts), placeholders
 `{{scene}}`, `{{apis}}`, `{{demos}}`, `{{instruction}}`, `{{tasks}}`, `{{tasks_with_offsets}}`
 and `{{feedback}}`. The answer is free text: a little reasoning, then one ```python block with
 the whole program.

@@ -10,6 +10,7 @@ Templates beside this module: `prompts/summarizer.<version>.md` (placeholders `{
 from __future__ import annotations
 
 import ast
+import bisect
 import hashlib
 import io
 import keyword
@@ -221,27 +222,36 @@ def parse_answer(text: str) -> SummarizerAnswer:
     return SummarizerAnswer(api=api, demo=demo, reason=raw.reason.strip())
 
 
+_MAX_STRIPPED = 100_000  # characters; the policy check refuses longer sources anyway
+
+
 def _without_annotations(source: str) -> str:
     """`source` without the argument and return annotations of its functions.
 
     Models annotate the functions they write (Qwen2.5-Coder: `def move_to(distance: float)
     -> None:`), and the policy check refuses annotations, which run as code when the function
     is defined; the two skills its first successes taught were refused for that alone. An
-    annotation does nothing a learned API needs, so it is cut out of the text (its `:` or `->`
-    up to the `,`, `=`, `)` or `:` that ends it, brackets included), comments and layout kept,
-    and the rest goes to the same check. A source that does not parse, or that would not parse
-    once cut, is returned as it came, for the check to report.
+    annotation does nothing a learned API needs, so its text is cut out (from its `:` or `->`
+    to its end, with the brackets around it), the layout and the comments outside them kept, and
+    the result goes to the same check as any source.
+
+    The cut is kept only if it parses to exactly the tree of `source` with its annotations
+    set to None, so it can never run code that the source did not (the check sees the same
+    statements either way). Anything else (a source that does not parse, a layout the cut
+    gets wrong, a source too long) returns `source` as it came, for the check to report.
     """
-    try:
-        tree = ast.parse(source)
-        tokens = [
-            t
-            for t in tokenize.generate_tokens(io.StringIO(source).readline)
-            if t.type == tokenize.OP or t.type in (tokenize.NAME, tokenize.NUMBER, tokenize.STRING)
-        ]
-    except (SyntaxError, tokenize.TokenError):
+    if len(source) > _MAX_STRIPPED:
         return source
-    lines = source.splitlines(keepends=True)
+    try:
+        return _cut_annotations(source.replace("\r\n", "\n").replace("\r", "\n")) or source
+    except Exception:  # hostile or odd text: never an error of the summarizer, the check decides
+        return source
+
+
+def _cut_annotations(source: str) -> str | None:
+    """`_without_annotations` for `\n`-only text; None where the cut would not be exact."""
+    tree = ast.parse(source)
+    lines = io.StringIO(source).readlines()  # split as ast and tokenize split: on "\n" only
     line_at = [0]
     for line in lines:
         line_at.append(line_at[-1] + len(line))
@@ -249,30 +259,33 @@ def _without_annotations(source: str) -> str:
     def char_at(row: int, col: int) -> int:
         return line_at[row - 1] + col
 
-    def node_at(node: ast.expr) -> int:  # ast columns count UTF-8 bytes, tokens characters
-        col = len(lines[node.lineno - 1].encode("utf-8")[: node.col_offset].decode("utf-8"))
-        return char_at(node.lineno, col)
+    def byte_col(row: int, col: int) -> int:  # ast columns count UTF-8 bytes, tokens characters
+        return char_at(row, len(lines[row - 1].encode("utf-8")[:col].decode("utf-8")))
+
+    tokens = [
+        (char_at(*t.start), char_at(*t.end), t.string)
+        for t in tokenize.generate_tokens(io.StringIO(source).readline)
+        if t.type in (tokenize.OP, tokenize.NAME, tokenize.NUMBER, tokenize.STRING)
+    ]
+    starts = [t[0] for t in tokens]
 
     def cut_for(annotation: ast.expr, opener: str) -> tuple[int, int]:
-        at = node_at(annotation)
-        i = max(k for k, t in enumerate(tokens) if t.string == opener and char_at(*t.start) < at)
-        ends = (":",) if opener == "->" else (",", "=", ":")
-        depth, end = 0, char_at(*tokens[i].end)
-        for t in tokens[i + 1 :]:
-            if t.string in ("(", "[", "{"):
-                depth += 1
-            elif t.string in (")", "]", "}"):
-                if depth == 0:
-                    break
-                depth -= 1
-            elif depth == 0 and t.string in ends:
-                break
-            end = char_at(*t.end)
-        start = char_at(*tokens[i].start)
+        first = byte_col(annotation.lineno, annotation.col_offset)
+        last = byte_col(annotation.end_lineno or 0, annotation.end_col_offset or 0)
+        k = bisect.bisect_left(starts, first)  # the annotation's first token
+        i = k - 1
+        while tokens[i][2] != opener:  # back over the brackets that open around it
+            i -= 1
+        wrapped = sum(1 for t in tokens[i + 1 : k] if t[2] == "(")
+        j = bisect.bisect_left(starts, last)  # the first token after it
+        end = tokens[j - 1][1]
+        for _ in range(wrapped):  # and over the brackets that close around it
+            end, j = tokens[j][1], j + 1
+        begin = tokens[i][0]
         if opener == "->":
-            while start > 0 and source[start - 1] in " \t":
-                start -= 1
-        return start, end
+            while begin > 0 and source[begin - 1] in " \t":
+                begin -= 1
+        return begin, end
 
     cuts: list[tuple[int, int]] = []
     for node in ast.walk(tree):
@@ -281,16 +294,16 @@ def _without_annotations(source: str) -> str:
             for arg in [*a.posonlyargs, *a.args, *a.kwonlyargs, a.vararg, a.kwarg]:
                 if arg is not None and arg.annotation is not None:
                     cuts.append(cut_for(arg.annotation, ":"))
+                    arg.annotation = None
             if node.returns is not None:
                 cuts.append(cut_for(node.returns, "->"))
-    cut = source
-    for start, end in sorted(cuts, reverse=True):
-        cut = cut[:start] + cut[end:]
-    try:
-        ast.parse(cut)
-    except SyntaxError:
+                node.returns = None
+    if not cuts:
         return source
-    return cut
+    cut = source
+    for begin, end in sorted(cuts, reverse=True):
+        cut = cut[:begin] + cut[end:]
+    return cut if ast.dump(ast.parse(cut)) == ast.dump(tree) else None
 
 
 def parse_critic_answer(text: str) -> CriticAnswer:
