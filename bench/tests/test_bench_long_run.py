@@ -6,9 +6,11 @@ the comparison, the costs, the failures and what the library learned."""
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import os
 import signal
+import subprocess
 from collections import Counter
 from pathlib import Path
 
@@ -98,6 +100,17 @@ def test_sigterm_then_resume_of_a_comparison_with_epochs(
     assert {(m, e) for m, _, e, _ in keys} == {(m, e) for m in METHODS for e in (0, 1)}
     assert {i for _, _, _, i in keys} == set(options["indices"])
     assert len(head["sessions"]) == 2
+    # Each session says which code ran it, and each row which session ran it.
+    head_commit = subprocess.run(
+        ["git", "-C", str(Path(__file__).parent), "rev-parse", "HEAD"],
+        capture_output=True, text=True, check=True,
+    ).stdout.strip()  # fmt: skip
+    for session in head["sessions"]:
+        code = session["code"]
+        assert code["version"] == importlib.metadata.version("triplebus-bench")
+        # The tests run from a checkout (CI's is a clean clone): the commit is HEAD's.
+        assert code["commit"] == head_commit and isinstance(code["dirty"], bool)
+    assert {r.session for r in rows} == {s["session"] for s in head["sessions"]}
 
     # One library entry per (method, run, epoch), the start (-1) included, across sessions.
     libs = [
@@ -134,6 +147,7 @@ def test_sigterm_then_resume_of_a_comparison_with_epochs(
     ):
         assert section in report
     assert "episodes 28 of 28 planned: complete; sessions 2" in report
+    assert f"- code that ran the episodes: `{head_commit[:10]}`" in report
     assert (out / "stages.png").read_bytes()[:4] == b"\x89PNG"
 
 

@@ -180,3 +180,33 @@ def test_report_of_a_seven_method_comparison(tmp_path: Path) -> None:
         assert f"]({png})" in text
         img = mpimg.imread(tmp_path / png)
         assert img.shape[0] > 100 and img.std() > 0.01
+
+
+def test_report_names_the_code_of_each_session(tmp_path: Path) -> None:
+    # A run resumed across commits: its report says which code ran which episodes.
+    rows = _rows()
+    for r in rows:
+        r.session = "s1" if r.method == "triple-s" else ("s3" if r.index == 0 else "s2")
+    figures = summary_table(rows)
+    figures.update(
+        {
+            "file": "/x/suite.json",
+            "tasks": 3,
+            "episodes": len(rows),
+            "options": {"runs": 1, "epochs": 1, "workers": 1},
+            "sessions": [
+                {"session": "s1"},  # written before sessions recorded their code
+                {"session": "s2", "code": {"version": "0.1.0", "commit": "ab" * 20}},
+                {
+                    "session": "s3",
+                    "code": {"version": "0.1.0", "commit": "cd" * 20, "dirty": True},
+                },
+            ],
+        }
+    )
+    text = write_report(tmp_path, figures, rows).read_text(encoding="utf-8")
+    line = next(x for x in text.splitlines() if x.startswith("- code that ran the episodes"))
+    assert line == (
+        "- code that ran the episodes: not recorded: triple-s 6; `ababababab`: cfr 4; "
+        "`cdcdcdcdcd` with local changes: cfr 2"
+    )

@@ -90,6 +90,7 @@ class Row(msgspec.Struct, kw_only=True):
     models: dict[str, str] = {}  # role -> backend:model that answered
     unresolved: list[str] = []  # what the simplifier could not map to the scene
     learning: Learning | None = None  # None: the Summary stage did not run (or was not seen)
+    session: str = ""  # the bench session that ran it (`sessions.jsonl`); "" before recorded
 
     def key(self) -> tuple[str, int, int, int]:
         """What identifies the episode for resuming: (method, run, epoch, task index)."""

@@ -146,6 +146,33 @@ def _header_extra(figures: dict[str, Any]) -> list[str]:
     return out
 
 
+def _code_lines(figures: dict[str, Any], rows: Sequence[Row]) -> list[str]:
+    """Which code ran the episodes: one line per commit the run's sessions recorded (a resumed
+    run may span several), with the episodes of each method it ran."""
+    code_of: dict[str, str] = {}
+    for s in figures.get("sessions") or []:
+        code = s.get("code") or {}
+        commit = str(code.get("commit") or "")
+        if commit:
+            label = f"`{commit[:10]}`" + (" with local changes" if code.get("dirty") else "")
+        else:
+            label = f"version {code['version']} (no commit)" if code else "not recorded"
+        code_of[str(s.get("session", ""))] = label
+    if not code_of:
+        return []
+    ran: dict[str, dict[str, int]] = {}
+    for r in rows:
+        per = ran.setdefault(code_of.get(r.session, "not recorded"), {})
+        per[r.method] = per.get(r.method, 0) + 1
+    order = ["not recorded", *code_of.values()]  # rows before sessions recorded come first
+    parts = [
+        f"{label}: " + ", ".join(f"{m} {n}" for m, n in ran[label].items())
+        for label in dict.fromkeys(order)
+        if label in ran
+    ]
+    return [f"- code that ran the episodes: {'; '.join(parts) or '—'}"]
+
+
 def _comparison(figures: dict[str, Any]) -> list[str]:
     """One table of every method: n, SR, Err, ESR and SR per complexity level."""
     methods: dict[str, dict[str, Any]] = figures.get("methods", {})
@@ -433,6 +460,7 @@ def write_report(out: str | Path, figures: dict[str, Any], rows: Sequence[Row]) 
         f"{figures.get('reground_wall_s', 0.0):.1f} s); per deployment: "
         + ", ".join(f"{k} {v:.1f} s" for k, v in figures.get("deployment_wall_s", {}).items()),
         *_header_extra(figures),
+        *_code_lines(figures, rows),
         "",
         "Errors are L1 (the published metric); success iff error < 0.05. 'Re-grounded' scores "
         "against goals our simulator reached by running each reference code; 'published' "

@@ -29,9 +29,11 @@ same library data and writes another MCAP file next to the first.
 
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
 import random
+import subprocess
 import threading
 import time
 from collections.abc import Callable
@@ -54,6 +56,7 @@ __all__ = [
     "BenchOptions",
     "ResumeMismatch",
     "analyse",
+    "code_version",
     "library_sets",
     "option_differences",
     "read_rows",
@@ -608,6 +611,7 @@ def _run_deployment(ctx: _Run, method: str, run: int, todo: list[tuple[int, Benc
                     task, res, method=method, run=run, epoch=epoch, suite=suite,
                     metric=opts.metric, wall_s=wall, learning=learning,
                 )  # fmt: skip
+                row.session = ctx.session
                 ctx.write(row)
                 ran += 1
                 if ctx.on_row is not None:
@@ -742,7 +746,7 @@ def run_bench(
     _append_jsonl(
         out / "sessions.jsonl",
         {"session": session, "resumed": resumed, "workers": opts.workers,
-         "done_before": len(prior)},
+         "done_before": len(prior), "code": code_version()},
     )  # fmt: skip
 
     from triplebus.bench.progress import Progress
@@ -861,6 +865,31 @@ def _write_figures(
     tmp.replace(out / "results.json")
     write_report(out, figures, selected)
     return figures
+
+
+def code_version() -> dict[str, Any]:
+    """Which code this bench session runs: the installed `triplebus-bench` version and, from a
+    git checkout, its commit and whether tracked files differ from it.
+
+    A resumed run can span several commits (prompts or the client may change between its
+    sessions); every session records this, and each row its session, so a figure is never
+    read as one version's when it is not. No git, or not a checkout: the version only.
+    """
+    info: dict[str, Any] = {"version": importlib.metadata.version("triplebus-bench")}
+    here = str(Path(__file__).resolve().parent)
+
+    def git(*args: str) -> str:
+        done = subprocess.run(
+            ["git", "-C", here, *args], capture_output=True, text=True, timeout=30, check=True
+        )
+        return done.stdout.strip()
+
+    try:
+        info["commit"] = git("rev-parse", "HEAD")
+        info["dirty"] = bool(git("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return info
 
 
 def _append_jsonl(path: Path, obj: dict[str, Any]) -> None:
