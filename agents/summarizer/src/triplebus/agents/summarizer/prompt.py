@@ -28,6 +28,7 @@ from triplebus.llm.prompting import (
     strict_object,
     strip_fence,
 )
+from triplebus.policy.parse import parse
 from triplebus.schemas import (
     ApiDef,
     CritiqueRequest,
@@ -250,7 +251,7 @@ def _without_annotations(source: str) -> str:
 
 def _cut_annotations(source: str) -> str | None:
     """`_without_annotations` for `\n`-only text; None where the cut would not be exact."""
-    tree = ast.parse(source)
+    tree = parse(source)
     lines = io.StringIO(source).readlines()  # split as ast and tokenize split: on "\n" only
     line_at = [0]
     for line in lines:
@@ -303,7 +304,7 @@ def _cut_annotations(source: str) -> str | None:
     cut = source
     for begin, end in sorted(cuts, reverse=True):
         cut = cut[:begin] + cut[end:]
-    return cut if ast.dump(ast.parse(cut)) == ast.dump(tree) else None
+    return cut if ast.dump(parse(cut)) == ast.dump(tree) else None
 
 
 def parse_critic_answer(text: str) -> CriticAnswer:
