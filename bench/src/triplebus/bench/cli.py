@@ -274,7 +274,7 @@ def _calibrate(args: argparse.Namespace) -> int:
 
 
 def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    """Add `ldip`, `generate` and `calibrate` to `triplebus bench`."""
+    """Add `ldip`, `generate`, `calibrate` and `simplifier` to `triplebus bench`."""
     p = sub.add_parser(
         "ldip",
         help="an LDIP-format task file through the full pipeline (SR / Err / ESR)",
@@ -425,3 +425,54 @@ def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--workers", type=int, default=2, help="sandboxes re-grounding the goals")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_calibrate)
+
+    p = sub.add_parser(
+        "simplifier",
+        help="the simplify stage alone: plans scored against a run's goals, recorded or asked "
+        "again of a model per prompt version",
+        description="Score simplifier plans against the goals of a `bench ldip` run: follow "
+        "each plan's tasks on the scene the simplifier saw and check the objects it moves, "
+        "where it puts them and where it leaves the gripper. Without --backend, the plans the "
+        "run recorded (beside each episode's success); with --backend openai:MODEL@URL, each "
+        "recorded request asked again through the simplifier's prompt, once per --versions.",
+    )
+    p.add_argument("run", help="a `bench ldip` run directory (options.json, MCAP logs)")
+    p.add_argument("--method", default="triple-s", help="whose recorded plans (default triple-s)")
+    p.add_argument("--backend", default=None, metavar="openai:MODEL@URL")
+    p.add_argument("--versions", default="v4", help="template versions, e.g. v3,v4 (default v4)")
+    p.add_argument("--json-schema", choices=("off", "json_object", "json_schema"),
+                   default="json_object",
+                   help="structured output: llama.cpp's json_object form (default), OpenAI's "
+                   "json_schema form, or off")  # fmt: skip
+    p.add_argument("--max-tokens", type=int, default=512, help="answer budget (default 512)")
+    p.add_argument("--timeout", type=float, default=600.0, help="seconds per call")
+    p.add_argument("--limit", type=int, default=0, help="only the first N tasks")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_simplifier)
+
+
+def _simplifier(args: argparse.Namespace) -> int:
+    from triplebus.bench.simplify import RunUnreadable, format_table, run_bench, score_recorded
+    from triplebus.schemas import ModelConfig
+
+    try:
+        if args.backend is None:
+            fig = score_recorded(args.run, args.method)
+        else:
+            kind, _, rest = args.backend.partition(":")
+            model, _, url = rest.partition("@")
+            if kind != "openai" or not model or not url:
+                print(f"--backend {args.backend!r}: expected openai:MODEL@URL", file=sys.stderr)
+                return 2
+            cfg = ModelConfig(
+                backend="openai", model=model, base_url=url, max_tokens=args.max_tokens,
+                timeout_s=args.timeout, retries=0, json_schema=args.json_schema != "off",
+                json_format="json_schema" if args.json_schema == "json_schema" else "json_object",
+            )  # fmt: skip
+            versions = [v.strip() for v in args.versions.split(",") if v.strip()]
+            fig = run_bench(args.run, cfg, versions, limit=args.limit, progress=not args.json)
+    except RunUnreadable as e:
+        print(f"triplebus bench simplifier: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(fig, indent=1) if args.json else format_table(fig))
+    return 0
