@@ -258,3 +258,63 @@ def test_v3_without_objects_admits_only_gripper_tasks() -> None:
     assert _matches("Close the gripper.", empty)
     assert not _matches("Pick up block1.", empty)
     jsonschema.Draft202012Validator.check_schema(_v3_schema(empty))
+
+
+# --- v5: v4's forms after a list of the objects the request speaks of ---------------------
+
+
+def _coloured(names: list[str]) -> SceneObservation:
+    """A scene of these objects, each the colour its name begins with (`red_block`: red)."""
+    return SceneObservation(
+        header=H,
+        scene="observable",
+        objects=[
+            ObjectObservation(name=n, kind="mug" if n.endswith("_mug") else "block",
+                              color=n.split("_")[0], shape="square", position=(0.5, 0.0, 0.44))
+            for n in names
+        ],
+    )  # fmt: skip
+
+
+def test_v5_examples_pass_v5_grammar_and_say_what_each_object_means() -> None:
+    system, _ = PROMPT.render(requests()["simplifier"], version="v5")
+    lines = system.content.split("Examples (", 1)[1].splitlines()
+    names: list[str] = []
+    tasks = objects = 0
+    for line in lines:
+        if line.startswith("Scene objects:"):
+            names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
+        if line.startswith('{"objects"'):
+            answer = json.loads(line)
+            jsonschema.validate(answer, _v3_schema(_coloured(names), "v5"))
+            assert parse_answer(line).tasks == answer["tasks"]  # the objects are the model's
+            tasks, objects = tasks + len(answer["tasks"]), objects + len(answer["objects"])
+            # every name a task uses is one the objects list gave first
+            listed = {o["name"] for o in answer["objects"]}
+            used = {n for t in answer["tasks"] for n in re.findall(r"\b\w+_(?:block|mug)\b", t)}
+            assert used <= listed, line
+            names = []
+    assert (tasks, objects) == (12, 11)
+
+
+def test_v5_objects_take_only_the_scene_names_colours_and_shapes() -> None:
+    schema = _v3_schema(_coloured(["red_block", "black_mug"]), "v5")
+    ok = {"objects": [{"words": "the apple coloured cube", "means": "red", "name": "red_block"},
+                      {"words": "the one on the left", "means": "relation", "name": "red_block"}],
+          "tasks": ["Put red_block into black_mug."], "unresolved": [], "cannot": ""}  # fmt: skip
+    jsonschema.validate(ok, schema)
+    assert list(schema["properties"]) == ["objects", "tasks", "unresolved", "cannot"]  # in order
+    for bad in (
+        {"words": "x", "means": "purple", "name": "red_block"},  # a colour the scene lacks
+        {"words": "x", "means": "red", "name": "apple_block"},  # a name the scene lacks
+        {"words": "x" * 81, "means": "red", "name": "red_block"},  # words past the bound
+        {"words": "x", "name": "red_block"},  # no meaning
+    ):
+        with pytest.raises(jsonschema.ValidationError):
+            jsonschema.validate({**ok, "objects": [bad]}, schema)
+    # The task forms are v4's; a scene with no object admits an empty list only.
+    assert task_pattern(scene(), "v5") == task_pattern(scene(), "v4")
+    empty = _v3_schema(_coloured([]), "v5")
+    jsonschema.validate({**ok, "objects": [], "tasks": ["Open the gripper."]}, empty)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({**ok, "tasks": ["Open the gripper."]}, empty)

@@ -14,6 +14,12 @@ Qwen2.5-Coder-1.5B wrote "Place A on B" as "Place A 0.18 m forward of B", and "m
 of the cup" as a plain "Move the gripper 0.10 m left". v4's forms share their opening words
 with the request kinds they stand for ("Place A on B", "Place A into MUG", "Move the gripper
 D m DIRECTION of OBJECT"), so the choice falls where the request's own words differ.
+
+v5 keeps v4's forms and adds a first step: the answer begins with `objects`, one entry per
+object the request speaks of: the request's own words, what they mean in the scene's terms
+(`means`: one of the scene's colours or shapes, or "relation"), and the scene name. Qwen2.5-
+Coder-1.5B under v4 chose wrong names for words such as "the colour of a sunflower", whose
+meaning it knows when asked; writing the meaning first puts that knowledge before the choice.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ __all__ = ["PROMPT", "SCENE_NAMED_VERSIONS", "SimplifierAnswer", "parse_answer",
 
 _STRS = {"type": "array", "items": {"type": "string"}}
 
-SCENE_NAMED_VERSIONS = frozenset({"v3", "v4"})
+SCENE_NAMED_VERSIONS = frozenset({"v3", "v4", "v5"})
 """Template versions whose answer schema admits only the scene's names (`task_pattern`)."""
 
 # Written for llama.cpp's grammar as well as for regex engines: its converter copies a
@@ -43,6 +49,9 @@ _DIRECTION = "(forward|backward|left|right|up|down)"
 # pattern sits inside a JSON string).
 _SENTENCE = "[A-Za-z0-9 ,;:'()-]+"
 _NAME = re.compile(r"[A-Za-z0-9_]+")
+# v5's "words" of an object: the request's phrase, a few words; the bound keeps a model that
+# does not close the string from spending the answer's budget on it.
+_WORDS_MAX = 80
 
 
 def _alternatives(names: list[str]) -> str:
@@ -50,8 +59,8 @@ def _alternatives(names: list[str]) -> str:
 
 
 def task_pattern(scene: SceneObservation, version: str = "v3") -> str:
-    """The regular expression (anchored) that every task of `version` (v3 or v4) matches in
-    this scene.
+    """The regular expression (anchored) that every task of `version` (v3, v4 or v5, whose
+    forms are v4's) matches in this scene.
 
     The forms are those the template of that version teaches; an object slot takes an exact
     scene name, or "the lightest/heaviest of A, B and C" over scene names where the choice
@@ -59,7 +68,7 @@ def task_pattern(scene: SceneObservation, version: str = "v3") -> str:
     plain letters, digits and underscores cannot be written in this grammar, so it is left out.
     """
     if version not in SCENE_NAMED_VERSIONS:
-        raise ValueError(f"simplifier {version} has no task grammar; those that do: v3, v4")
+        raise ValueError(f"simplifier {version} has no task grammar; those that do: v3, v4, v5")
     d, r = _DISTANCE, _DIRECTION
     forms = [
         "Open the gripper",
@@ -81,12 +90,12 @@ def task_pattern(scene: SceneObservation, version: str = "v3") -> str:
             f"Place {obj} in the middle of {obj} and {obj}",
             f"Measure the mass of {n}",
         ]
-        if version == "v4":
+        if version != "v3":
             forms.append(f"Place {obj} on {obj}")
         mugs = sorted({o.name for o in scene.objects if o.kind == "mug" and o.name in names})
         if mugs:
             forms.append(f"Put {obj} into {_alternatives(mugs)}")
-            if version == "v4":
+            if version != "v3":
                 forms.append(f"Place {obj} into {_alternatives(mugs)}")
     return "^(" + "|".join(forms) + f"){_DOT}$"
 
@@ -95,13 +104,27 @@ def _schema_for(req: SimplifyRequest, version: str) -> dict[str, Any] | None:
     if version not in SCENE_NAMED_VERSIONS:
         return None
     task = {"type": "string", "pattern": task_pattern(req.scene, version)}
-    return strict_object(
-        {
-            "tasks": {"type": "array", "items": task},
-            "unresolved": _STRS,
-            "cannot": {"type": "string"},
-        }
+    props: dict[str, Any] = {}
+    names = sorted({o.name for o in req.scene.objects if _NAME.fullmatch(o.name)})
+    if version == "v5" and not names:
+        props["objects"] = {"type": "array", "maxItems": 0}  # a scene with no object
+    elif version == "v5":
+        terms = {o.color for o in req.scene.objects} | {o.shape for o in req.scene.objects}
+        meanings = [*sorted(t for t in terms if t and _NAME.fullmatch(t)), "relation"]
+        entry = strict_object(
+            {
+                "words": {"type": "string", "maxLength": _WORDS_MAX},
+                "means": {"enum": meanings},
+                "name": {"enum": names},
+            }
+        )
+        props["objects"] = {"type": "array", "items": entry}
+    props.update(
+        tasks={"type": "array", "items": task},
+        unresolved=_STRS,
+        cannot={"type": "string"},
     )
+    return strict_object(props)
 
 
 def _values(req: SimplifyRequest) -> dict[str, str]:
