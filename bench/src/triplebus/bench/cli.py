@@ -470,7 +470,8 @@ def _simplifier(args: argparse.Namespace) -> int:
                 json_format="json_schema" if args.json_schema == "json_schema" else "json_object",
             )  # fmt: skip
             versions = [v.strip() for v in args.versions.split(",") if v.strip()]
-            fig = run_bench(args.run, cfg, versions, limit=args.limit, progress=not args.json)
+            # progress goes to stderr, so it is shown with --json too (stdout is the JSON)
+            fig = run_bench(args.run, cfg, versions, limit=args.limit, progress=True)
     except RunUnreadable as e:
         print(f"triplebus bench simplifier: {e}", file=sys.stderr)
         return 2
