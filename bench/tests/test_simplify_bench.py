@@ -67,8 +67,10 @@ def test_plans_are_scored_recorded_and_asked_again(
         server.close()
 
     # The command: the recorded plans as a table; a directory that is no run is a clear error.
-    assert triplebus(["bench", "simplifier", str(run)]) == 0
+    png = tmp_path / "plans.png"
+    assert triplebus(["bench", "simplifier", str(run), "--plot", str(png)]) == 0
     table = capsys.readouterr().out
     assert "plans right" in table and "right plan but failed: —" in table
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert triplebus(["bench", "simplifier", str(tmp_path)]) == 2
     assert "is not a `bench ldip` run" in capsys.readouterr().err

@@ -447,12 +447,19 @@ def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
     p.add_argument("--max-tokens", type=int, default=512, help="answer budget (default 512)")
     p.add_argument("--timeout", type=float, default=600.0, help="seconds per call")
     p.add_argument("--limit", type=int, default=0, help="only the first N tasks")
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="also plot the figures")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_simplifier)
 
 
 def _simplifier(args: argparse.Namespace) -> int:
-    from triplebus.bench.simplify import RunUnreadable, format_table, run_bench, score_recorded
+    from triplebus.bench.simplify import (
+        RunUnreadable,
+        format_table,
+        plot,
+        run_bench,
+        score_recorded,
+    )
     from triplebus.schemas import ModelConfig
 
     try:
@@ -476,4 +483,6 @@ def _simplifier(args: argparse.Namespace) -> int:
         print(f"triplebus bench simplifier: {e}", file=sys.stderr)
         return 2
     print(json.dumps(fig, indent=1) if args.json else format_table(fig))
+    if args.plot:
+        print(f"plot: {plot(fig, args.plot)}", file=sys.stderr)
     return 0

@@ -31,7 +31,14 @@ from triplebus.schemas import ModelConfig, SimplifyRequest
 from triplebus.schemas.errors import TriplebusError
 from triplebus.services.recorder import LogReadError, read_messages
 
-__all__ = ["RunUnreadable", "format_table", "read_simplify_requests", "run_bench"]
+__all__ = [
+    "RunUnreadable",
+    "format_table",
+    "plot",
+    "read_simplify_requests",
+    "run_bench",
+    "score_recorded",
+]
 
 
 class RunUnreadable(TriplebusError):
@@ -260,3 +267,41 @@ def format_table(fig: dict[str, Any]) -> str:
                 )
                 out.append(f"{name} #{e['index']}: {e['verdict']}: {e['tasks']} ({why})")
     return "\n".join(out)
+
+
+def plot(fig: dict[str, Any], path: str | Path) -> Path:
+    """A PNG: the share of plans right per complexity level (top) and why the others were
+    wrong (bottom), one bar group per version (or the recorded plans)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    vs = fig["variants"] if fig["source"] == "model" else [fig]
+    names = [v.get("version", f"{fig.get('method')} (recorded)") for v in vs]
+    levels = sorted({lv for v in vs for lv in v["by_level"]}, key=int)
+    verdicts = sorted({k for v in vs for k in v["verdicts"]}, key=lambda k: (k != "right", k))
+    out, (top, bottom) = plt.subplots(2, 1, figsize=(max(6.0, 0.8 * len(levels) + 3), 6.5))
+    x = np.arange(len(levels))
+    width = 0.8 / max(1, len(vs))
+    for i, (name, v) in enumerate(zip(names, vs, strict=True)):
+        share = [v["by_level"][lv][0] / max(v["by_level"][lv][1], 1) for lv in levels]
+        top.bar(x + (i - (len(vs) - 1) / 2) * width, share, width, label=name)
+    top.set_xticks(x, [f"L{lv}" for lv in levels])
+    top.set_ylim(0, 1.05)
+    top.set_ylabel("plans right")
+    top.set_title("Simplifier plans against the goals, per complexity level")
+    top.legend(fontsize=8)
+    left = np.zeros(len(vs))
+    for k in verdicts:
+        n = np.array([v["verdicts"].get(k, 0) for v in vs], dtype=float)
+        bottom.barh(names, n, left=left, label=k)
+        left += n
+    bottom.set_xlabel("tasks")
+    bottom.legend(fontsize=8, ncol=3)
+    out.tight_layout()
+    path = Path(path)
+    out.savefig(path, dpi=90)
+    plt.close(out)
+    return path
