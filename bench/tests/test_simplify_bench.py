@@ -57,6 +57,11 @@ def test_plans_are_scored_recorded_and_asked_again(
         assert [e["index"] for e in v4["plans"]] == order
         assert verdicts == ["right", "wrong objects", "no answer", "no answer", "no answer"]
         assert "LLMMalformedResponse" in v4["plans"][2]["error"]
+        assert [e["answer"] for e in v4["plans"][:3]] == [
+            first,
+            '{"tasks": ["Pick up no_such_block."], "unresolved": []}',
+            "I would stack them.",
+        ]  # what the model wrote, kept whole
         assert v4["calls"] == 5 and v4["right"] == 1 and v4["by_level"]
         # v4 asks for grammar-constrained JSON: every task a pattern over the scene's names
         fmt = server.seen[0].body["response_format"]

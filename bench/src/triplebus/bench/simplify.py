@@ -194,6 +194,7 @@ def _ask_version(
     records: list[ExchangeRecord] = []
     client = LLMClient(cfg, role="simplifier", on_exchange=records.append)
     latencies: list[float] = []
+    answers: dict[int, str] = {}  # what the model wrote, whole (v5: its objects list too)
 
     def ask(task: BenchTask, req: SimplifyRequest) -> tuple[list[str], str]:
         if progress:
@@ -201,8 +202,11 @@ def _ask_version(
                   file=sys.stderr, flush=True)  # fmt: skip
         t = time.monotonic()
         try:
-            answer = client.ask(PROMPT, req, version=version).parse(parse_answer)
+            reply = client.ask(PROMPT, req, version=version)
+            answers[task.index] = reply.text
+            answer = reply.parse(parse_answer)
         except LLMError as e:
+            answers.setdefault(task.index, str(getattr(e, "raw", "") or ""))
             return [], f"{type(e).__name__}: {e}"
         finally:
             latencies.append(time.monotonic() - t)
@@ -213,6 +217,8 @@ def _ask_version(
         entries = _score_all(tasks, requests, ask)
     finally:
         client.close()
+    for e in entries:
+        e["answer"] = answers.get(e["index"], "")
     ok = [r for r in records if not r.error]
     fig = _summary(entries)
     fig.update(
