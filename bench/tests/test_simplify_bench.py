@@ -79,3 +79,11 @@ def test_plans_are_scored_recorded_and_asked_again(
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert triplebus(["bench", "simplifier", str(tmp_path)]) == 2
     assert "is not a `bench ldip` run" in capsys.readouterr().err
+    # a version the simplifier does not have is refused before any model call
+    argv = ["bench", "simplifier", str(run), "--versions", "v4,v9",
+            "--backend", "openai:m@http://127.0.0.1:9/v1"]  # fmt: skip
+    assert triplebus(argv) == 2
+    assert "simplifier prompt 'v9'" in capsys.readouterr().err
+    # a method whose episodes never simplified (the CFR-style baseline has no simplifier)
+    assert triplebus(["bench", "simplifier", str(run), "--method", "cfr"]) == 2
+    assert "no SimplifyRequest" in capsys.readouterr().err

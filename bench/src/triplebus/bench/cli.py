@@ -437,7 +437,8 @@ def register_bench(sub: argparse._SubParsersAction) -> None:  # type: ignore[typ
         "recorded request asked again through the simplifier's prompt, once per --versions.",
     )
     p.add_argument("run", help="a `bench ldip` run directory (options.json, MCAP logs)")
-    p.add_argument("--method", default="triple-s", help="whose recorded plans (default triple-s)")
+    p.add_argument("--method", default="triple-s",
+                   help="whose recorded plans and requests (default triple-s)")  # fmt: skip
     p.add_argument("--backend", default=None, metavar="openai:MODEL@URL")
     p.add_argument("--versions", default="v4", help="template versions, e.g. v3,v4 (default v4)")
     p.add_argument("--json-schema", choices=("off", "json_object", "json_schema"),
@@ -478,7 +479,9 @@ def _simplifier(args: argparse.Namespace) -> int:
             )  # fmt: skip
             versions = [v.strip() for v in args.versions.split(",") if v.strip()]
             # progress goes to stderr, so it is shown with --json too (stdout is the JSON)
-            fig = run_bench(args.run, cfg, versions, limit=args.limit, progress=True)
+            fig = run_bench(
+                args.run, cfg, versions, method=args.method, limit=args.limit, progress=True
+            )
     except RunUnreadable as e:
         print(f"triplebus bench simplifier: {e}", file=sys.stderr)
         return 2

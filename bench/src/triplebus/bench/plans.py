@@ -2,27 +2,42 @@
 
 The simplifier hands the solver a plan in the task forms its templates teach ("Pick up A.",
 "Place A 0.10 m left of B.", "Stack A on B.", "Put A into MUG.", "Place A in the middle of B
-and C.", "Move the gripper 0.05 m up of A.", ...; also the rules planner's lower-case "put A
-in B" and "move the gripper D m above A"). `follow_plan` reads those forms and follows
-their effect on the scene step by step, from the scene the simplifier saw: where each object
-ends up (horizontally: a placement drops the object onto whatever is below) and where the
-gripper ends up. `score_plan` compares that with the goal the benchmark scores against:
+and C.", "Move the gripper 0.05 m up of A.", "Open the gripper.", ...); the rules planner's
+lower-case spelling of the same forms reads too, with its "to the left of", "in front of",
+"behind" and "above"; its other phrasings do not. `follow_plan`
+follows a plan's effect on the scene step by step, from the scene the simplifier saw:
+
+- a pick-up puts the flange at the object and the object in the hand; it then moves with the
+  flange until "Open the gripper." drops it below the flange, or a placement puts it down;
+- a placement puts the object where its words say, relative to its reference (horizontally:
+  it drops onto whatever is below), and leaves the gripper open above it;
+- a plan that moves an object ends at home, as the solver's conventions end such a program
+  (`pri.reset_robot()`; so do 167 of the 170 LDIP1 reference programs that grab an object),
+  unless it already does.
+
+`score_plan` compares where that leaves the scene with the goal the benchmark scores against:
 
 - **objects**: the plan moves exactly the objects the goal moved (more than 5 cm);
-- **placements**: and each moved object it puts down lands within 5 cm (horizontally) of
-  where the goal has it, and each it only picks up (never puts down) is one the goal has
-  lifted (more than 5 cm above where it started, as a pick-up that ends at home leaves it);
-- **gripper** (only where the goal moves no object): the plan leaves the flange within 5 cm
-  of the goal's flange position;
+- **placements**: each of them ends within 7 cm of where the goal has it: horizontally for
+  an object put down (it drops), in 3-D for one still in the hand;
+- **gripper** (only where the goal moves no object): the flange ends within 7 cm of the
+  goal's flange position and the gripper in the goal's state (open, closed, initial);
 - **right** = all of these that apply, and every task in a known form.
 
 So a change of the simplifier's prompt or model can be measured on the simplify stage alone,
-in seconds per task instead of minutes per episode, and a failed episode whose plan is right
-is the solver's or the executor's failure, not the simplifier's.
+in seconds per task instead of minutes per episode. A failed episode whose plan is right was
+lost after the simplify stage; one whose plan is wrong was lost at the latest there.
 
-"The lightest (heaviest) of A, B and C" leaves the choice to measured masses: it counts as
-the one candidate the goal moved, but only when the instruction speaks of weight at all;
-otherwise the plan has put a mass test where the request asked for something else.
+A placement's reference is taken where the goal has it when the plan never moves that object
+itself (a stack slides and pushes the block below by centimetres), and where the plan has put
+it otherwise, so a stack built in the wrong order is wrong. "The lightest (heaviest) of A, B
+and C" is resolved by the scene's true masses (`masses`); without them, or with a tie, it
+names nothing and the plan is wrong.
+
+Frames: object positions are world coordinates; the flange is in the robot frame, whose base
+stands at world (0, 0, 0.42) unrotated, so the flange pose `get_obj_pose` gives an object
+(world z minus `OBJ_POSE_Z_OFFSET`, the grip point at the object's centre) is comparable with
+the goal's `gripper_pos`, and an object in the hand is that far above the flange.
 """
 
 from __future__ import annotations
@@ -49,9 +64,12 @@ __all__ = [
 MOVED_M = 0.05
 """An object the goal has more than this far from where it started was moved (a stack placed
 beside an object can push it a few centimetres: that is not a move the plan has to make)."""
-PLACED_M = 0.05
-"""A put-down object lands right within this horizontal distance of its goal; a flange within
-this distance (3-D) of the goal's flange is right."""
+PLACED_M = 0.07
+"""An object ends right within this distance of its goal position (horizontally if put down,
+in 3-D if held); a flange within this distance (3-D) of the goal's flange is right. Blocks
+dropped into a mug one after another push each other: in LDIP1 #198 the reference program
+leaves the first block 6.2 cm off the mug's centre. A wrong reference or direction is 10 cm
+or more off: the scenes' objects stand farther apart than that."""
 
 _NAME = r"[A-Za-z0-9_]+"
 _SLOT = rf"(?:the (?:lightest|heaviest) of {_NAME}(?:, {_NAME})* and {_NAME}|{_NAME})"
@@ -59,15 +77,18 @@ _D = r"(?P<d>[0-9]+(?:\.[0-9]+)?)"
 _DIR = r"(?P<dir>forward|backward|left|right|up|down)"
 _SAME_AS = {"above": "up", "over": "up", "below": "down"}  # the rules planner's words
 _CHOICE = re.compile(
-    rf"the (lightest|heaviest) of (?P<names>{_NAME}(?:, {_NAME})* and {_NAME})", re.IGNORECASE
+    rf"the (?P<which>lightest|heaviest) of (?P<names>{_NAME}(?:, {_NAME})* and {_NAME})",
+    re.IGNORECASE,
 )
-_WEIGHT_WORDS = re.compile(r"\b(light|heav|weigh|mass|kg\b|gram)", re.IGNORECASE)
+_GRIP = np.array([0.0, 0.0, OBJ_POSE_Z_OFFSET])  # from the flange to a held object's centre
 
 # (kind, pattern) in the order they are tried: the longer "Place" forms before the shorter.
 _FORMS: list[tuple[str, re.Pattern[str]]] = [
     (kind, re.compile(f"^{pattern}$", re.IGNORECASE))  # the rules planner writes lower case
     for kind, pattern in [
-        ("none", r"(?:Open the gripper|Close the gripper|Measure the mass of \S+|Say: .*)"),
+        ("open", r"Open the gripper"),
+        ("close", r"Close the gripper"),
+        ("none", r"(?:Measure the mass of \S+|Say: .*)"),
         ("reset", r"Reset the robot to its home pose"),
         ("grip_at", rf"Move the gripper (?:to )?{_D} m {_DIR} of (?P<ref>{_SLOT})"),
         ("grip_at", rf"Move the gripper (?:to )?{_D} m (?P<dir>above|over|below) (?P<ref>{_SLOT})"),
@@ -83,14 +104,16 @@ _FORMS: list[tuple[str, re.Pattern[str]]] = [
 @dataclass
 class FollowedPlan:
     """Where a plan leaves the scene: final positions (world, metres), the flange (robot
-    frame), what it moved, what it only picked up, and what could not be followed."""
+    frame) and the gripper's state, what it moved, what is still in the hand, and what could
+    not be followed."""
 
     positions: dict[str, np.ndarray]
     flange: np.ndarray
+    gripper: str
     moved: set[str] = field(default_factory=set)
-    held: set[str] = field(default_factory=set)
+    held: str = ""
     unreadable: list[str] = field(default_factory=list)  # tasks in no known form
-    unknown: list[str] = field(default_factory=list)  # names the scene does not have
+    unknown: list[str] = field(default_factory=list)  # slots that name no scene object
 
 
 @dataclass(frozen=True)
@@ -110,97 +133,129 @@ class PlanScore:
         return self.objects and self.placements and self.gripper is not False and self.forms
 
 
-def _resolve(slot: str, scene_names: set[str], goal_moved: set[str], by_weight: bool) -> str:
-    """The object a slot names; "" if none. A mass choice is the goal's moved candidate."""
+# The rules planner's spellings of the same directions, rewritten before the forms are tried.
+_PHRASES = [
+    (re.compile(r" to the (left|right) of ", re.IGNORECASE), r" \1 of "),
+    (re.compile(r" in front of ", re.IGNORECASE), " forward of "),
+    (re.compile(r" behind ", re.IGNORECASE), " backward of "),
+]
+
+
+def _parse(task: str) -> tuple[str, dict[str, str]] | None:
+    text = task.strip().rstrip(".")
+    for phrase, plain in _PHRASES:
+        text = phrase.sub(plain, text)
+    for kind, pattern in _FORMS:
+        m = pattern.fullmatch(text)
+        if m is not None:
+            return kind, {k: v for k, v in m.groupdict().items() if v is not None}
+    return None
+
+
+def _choose(slot: str, pos: Mapping[str, object], masses: Mapping[str, float] | None) -> str:
+    """The scene object a slot names, "" if none: a name, or a mass choice decided by the true
+    masses (all candidates' masses known, one extreme)."""
     choice = _CHOICE.fullmatch(slot)
     if choice is None:
-        return slot if slot in scene_names else ""
-    if not by_weight:
-        return ""
+        return slot if slot in pos else ""
     names = re.split(r", | and ", choice.group("names"))
-    chosen = [n for n in names if n in goal_moved and n in scene_names]
-    return chosen[0] if len(chosen) == 1 else ""
+    known = {n: masses[n] for n in names if masses and n in masses and n in pos}
+    if len(known) != len(names):
+        return ""
+    best = (
+        min(known.values()) if choice.group("which").lower() == "lightest" else max(known.values())
+    )
+    tied = [n for n, m in known.items() if m == best]
+    return tied[0] if len(tied) == 1 else ""
 
 
 def follow_plan(
     tasks: Sequence[str],
     scene: SceneObservation,
     *,
-    instruction: str = "",
-    goal_moved: set[str] | frozenset[str] = frozenset(),
     references: Mapping[str, tuple[float, float, float]] | None = None,
+    masses: Mapping[str, float] | None = None,
 ) -> FollowedPlan:
-    """Follow `tasks` (the simplifier's minimal tasks) from `scene`.
+    """Follow `tasks` (the simplifier's minimal tasks) from `scene` (see the module doc).
 
-    `instruction` and `goal_moved` only decide a mass choice (see the module doc).
-    `references`: where an object a placement is made relative to stands (default: where the
-    plan has it so far). `score_plan` passes the goal's final positions, so that a placement
-    is judged against its reference as the goal left it: a stack of three slides and pushes
-    the block below by centimetres, and the goal has every block of it there.
+    `references`: where an object stands when the plan places another relative to it and
+    never moves it itself (default: the scene). `masses`: the true masses a mass choice is
+    resolved by.
     """
     pos = {o.name: np.array(o.position, dtype=float) for o in scene.objects}
-    refs = {n: np.array(p, dtype=float) for n, p in (references or {}).items()}
-
-    def at(name: str) -> np.ndarray:
-        return refs.get(name, pos[name])
-
     home = np.array(scene.gripper_pos, dtype=float)
-    out = FollowedPlan(positions=pos, flange=home.copy())
-    names = set(pos)
-    by_weight = bool(_WEIGHT_WORDS.search(instruction))
+    out = FollowedPlan(positions=pos, flange=home.copy(), gripper=scene.gripper_state)
+    steps = [_parse(t) for t in tasks]
+    out.unreadable = [t for t, s in zip(tasks, steps, strict=True) if s is None]
 
-    def obj(slot: str) -> str:
-        name = _resolve(slot, names, set(goal_moved), by_weight)
+    def resolve(slot: str) -> str:
+        name = _choose(slot, pos, masses)
         if not name:
             out.unknown.append(slot)
         return name
 
-    def flange_at(name: str) -> np.ndarray:  # the flange pose `get_obj_pose` gives for it
-        return pos[name] - np.array([0.0, 0.0, OBJ_POSE_Z_OFFSET])
+    placed_by_plan = {
+        _choose(s[1]["obj"], pos, masses) for s in steps if s is not None and "obj" in s[1]
+    }
+    refs = {
+        n: np.array(p, dtype=float)
+        for n, p in (references or {}).items()
+        if n not in placed_by_plan  # an object the plan moves stands where the plan put it
+    }
+
+    def at(name: str) -> np.ndarray:
+        return refs.get(name, pos[name])
+
+    def move_flange(to: np.ndarray) -> None:
+        out.flange = to
+        if out.held:
+            pos[out.held] = to + _GRIP
 
     def put(name: str, xy: np.ndarray) -> None:
-        if name:
-            pos[name] = np.array([xy[0], xy[1], pos[name][2]])
-            out.moved.add(name)
-            out.held.discard(name)
-            out.flange = flange_at(name)
+        pos[name] = np.array([xy[0], xy[1], pos[name][2]])
+        out.moved.add(name)
+        out.held = ""
+        out.flange = pos[name] - _GRIP
+        out.gripper = "open"
 
-    for raw in tasks:
-        task = raw.strip().rstrip(".")
-        kind, m = next(((k, p.fullmatch(task)) for k, p in _FORMS if p.fullmatch(task)), ("", None))
-        if m is None:
-            out.unreadable.append(raw)
+    for step in steps:
+        if step is None:
             continue
-        groups = m.groupdict()
-        word = (groups.get("dir") or "").lower()
-        word = _SAME_AS.get(word, word)
-        step = float(groups["d"]) * np.array(DIRECTIONS[word]) if word else None
-        if kind == "reset":
-            out.flange = home.copy()
-        elif kind == "grip_by" and step is not None:
-            out.flange = out.flange + step
-        elif kind == "grip_at" and step is not None:
-            ref = obj(groups["ref"])
-            if ref:
-                out.flange = flange_at(ref) + step
-        elif kind == "pick":
-            name = obj(groups["obj"])
-            if name:
-                out.flange = flange_at(name)
-                out.moved.add(name)
-                out.held.add(name)
+        kind, g = step
+        word = _SAME_AS.get(g.get("dir", "").lower(), g.get("dir", "").lower())
+        offset = float(g["d"]) * np.array(DIRECTIONS[word]) if word else np.zeros(3)
+        if kind == "open":
+            if out.held:  # it drops below the flange onto whatever is there
+                pos[out.held] = np.array([*out.flange[:2], pos[out.held][2]])
+                out.held = ""
+            out.gripper = "open"
+        elif kind == "close":
+            out.gripper = "close"
+        elif kind == "reset":
+            move_flange(home.copy())
+        elif kind == "grip_by":
+            move_flange(out.flange + offset)
+        elif kind == "grip_at" and (ref := resolve(g["ref"])):
+            move_flange(at(ref) - _GRIP + offset)
+        elif kind == "pick" and (name := resolve(g["obj"])):
+            out.flange = pos[name] - _GRIP
+            out.held, out.gripper = name, "close"
+            out.moved.add(name)
         elif kind == "middle":
-            name, a, b = obj(groups["obj"]), obj(groups["a"]), obj(groups["b"])
+            name, a, b = resolve(g["obj"]), resolve(g["a"]), resolve(g["b"])
             if name and a and b:
                 put(name, (at(a) + at(b)) / 2)
-        elif kind == "offset" and step is not None:
-            name, ref = obj(groups["obj"]), obj(groups["ref"])
+        elif kind == "offset":
+            name, ref = resolve(g["obj"]), resolve(g["ref"])
             if name and ref:
-                put(name, at(ref) + step)
+                put(name, at(ref) + offset)
         elif kind == "on":
-            name, ref = obj(groups["obj"]), obj(groups["ref"])
+            name, ref = resolve(g["obj"]), resolve(g["ref"])
             if name and ref:
                 put(name, at(ref))
+    last = steps[-1] if steps else None
+    if out.moved and not (last is not None and last[0] == "reset"):
+        move_flange(home.copy())  # the reset the solver's conventions end such a program with
     return out
 
 
@@ -215,26 +270,28 @@ def goal_moved(scene: SceneObservation, goal: Goal) -> set[str]:
 
 
 def score_plan(
-    tasks: Sequence[str], scene: SceneObservation, goal: Goal, *, instruction: str = ""
+    tasks: Sequence[str],
+    scene: SceneObservation,
+    goal: Goal,
+    *,
+    masses: Mapping[str, float] | None = None,
 ) -> PlanScore:
     """How `tasks`, followed from `scene`, compare with `goal` (see the module doc)."""
     moved = goal_moved(scene, goal)
-    plan = follow_plan(
-        tasks, scene, instruction=instruction, goal_moved=moved, references=goal.objects
-    )
+    plan = follow_plan(tasks, scene, references=goal.objects, masses=masses)
     objects = plan.moved == moved and not plan.unknown
-    start = {o.name: o.position for o in scene.objects}
-    placements = objects and all(
-        goal.objects[n][2] - start[n][2] > MOVED_M
-        if n in plan.held
-        else float(np.linalg.norm(plan.positions[n][:2] - np.array(goal.objects[n][:2])))
-        <= PLACED_M
-        for n in plan.moved
-    )
+
+    def lands(name: str) -> bool:
+        where, target = plan.positions[name], np.array(goal.objects[name])
+        if name != plan.held:
+            where, target = where[:2], target[:2]
+        return float(np.linalg.norm(where - target)) <= PLACED_M
+
+    placements = objects and all(lands(n) for n in plan.moved)
     gripper = None
     if not moved:
         gap = float(np.linalg.norm(plan.flange - np.array(goal.gripper_pos)))
-        gripper = gap <= PLACED_M
+        gripper = gap <= PLACED_M and plan.gripper == goal.gripper_state
     return PlanScore(
         objects=objects,
         placements=placements,

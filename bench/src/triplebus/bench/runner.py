@@ -869,13 +869,16 @@ def _write_figures(
 
 def code_version() -> dict[str, Any]:
     """Which code this bench session runs: the installed `triplebus-bench` version and, from a
-    git checkout, its commit and whether tracked files differ from it.
+    git checkout, its commit and whether any file differs from it (ignored ones aside).
 
     A resumed run can span several commits (prompts or the client may change between its
     sessions); every session records this, and each row its session, so a figure is never
     read as one version's when it is not. No git, or not a checkout: the version only.
     """
-    info: dict[str, Any] = {"version": importlib.metadata.version("triplebus-bench")}
+    try:
+        info: dict[str, Any] = {"version": importlib.metadata.version("triplebus-bench")}
+    except importlib.metadata.PackageNotFoundError:  # run from a source tree, not installed
+        info = {"version": ""}
     here = str(Path(__file__).resolve().parent)
 
     def git(*args: str) -> str:
@@ -886,7 +889,9 @@ def code_version() -> dict[str, Any]:
 
     try:
         info["commit"] = git("rev-parse", "HEAD")
-        info["dirty"] = bool(git("status", "--porcelain", "--untracked-files=no"))
+        # untracked files count (a new prompt template not yet committed changes behaviour);
+        # ignored ones (runs/, data/) do not
+        info["dirty"] = bool(git("status", "--porcelain"))
     except (OSError, subprocess.SubprocessError):
         pass
     return info

@@ -26,10 +26,11 @@ from typing import Any
 import msgspec
 from triplebus.bench.plans import PlanScore, score_plan
 from triplebus.bench.runner import read_rows
-from triplebus.bench.suite import BenchTask, load_suite
+from triplebus.bench.suite import BenchTask, file_digest, load_suite
 from triplebus.schemas import ModelConfig, SimplifyRequest
 from triplebus.schemas.errors import TriplebusError
 from triplebus.services.recorder import LogReadError, read_messages
+from triplebus.services.sim import UnknownSceneError, load_scene
 
 __all__ = [
     "RunUnreadable",
@@ -45,15 +46,16 @@ class RunUnreadable(TriplebusError):
     """The directory given to `bench simplifier` is not a readable `bench ldip` run."""
 
 
-def read_simplify_requests(run_dir: Path) -> dict[str, SimplifyRequest]:
-    """The first `SimplifyRequest` of each instruction in the run's MCAP logs (a log still
-    being written, or cut off by a kill, is read up to where it ends).
+def read_simplify_requests(method_dir: Path) -> dict[str, SimplifyRequest]:
+    """The first `SimplifyRequest` of each instruction in the MCAP logs of one method of a run
+    (its runs and epochs see the same scenes; a log still being written, or cut off by a
+    kill, is read up to where it ends).
 
     Raises:
         RunUnreadable: a log cannot be read.
     """
     found: dict[str, SimplifyRequest] = {}
-    for path in sorted(run_dir.glob("*/run*/*.mcap")):
+    for path in sorted(method_dir.glob("run*/*.mcap")):
         try:
             for _key, _ns, msg in read_messages(path):
                 if isinstance(msg, SimplifyRequest):
@@ -63,15 +65,34 @@ def read_simplify_requests(run_dir: Path) -> dict[str, SimplifyRequest]:
     return found
 
 
-def _load(run_dir: Path) -> tuple[list[BenchTask], dict[str, SimplifyRequest], dict[str, Any]]:
+def _load(run_dir: Path, method: str) -> tuple[list[BenchTask], dict[str, SimplifyRequest]]:
+    """The run's tasks that have a goal and a recorded request, and those requests."""
     opts_path = run_dir / "options.json"
     try:
         opts = msgspec.json.decode(opts_path.read_bytes())
-    except (OSError, msgspec.DecodeError) as e:
-        raise RunUnreadable(f"{run_dir} is not a `bench ldip` run ({opts_path}: {e})") from e
-    suite = load_suite(opts["file"], cache_dir=run_dir, only=opts["indices"], workers=1)
-    tasks = [suite.tasks[i] for i in opts["indices"] if suite.tasks[i].goal is not None]
-    return tasks, read_simplify_requests(run_dir), opts
+        file, indices, digest = str(opts["file"]), list(opts["indices"]), str(opts["digest"])
+    except (OSError, msgspec.DecodeError, KeyError, TypeError) as e:
+        raise RunUnreadable(f"{run_dir} is not a `bench ldip` run ({opts_path}: {e!r})") from e
+    try:
+        now = file_digest(file)
+    except OSError as e:
+        raise RunUnreadable(f"the run's task file {file} cannot be read: {e}") from e
+    if now != digest:  # the goals on record are another file's: never re-ground silently
+        raise RunUnreadable(f"the run's task file {file} has changed since the run")
+    suite = load_suite(file, cache_dir=run_dir, only=indices, workers=1)
+    requests = read_simplify_requests(run_dir / method)
+    if not requests:
+        raise RunUnreadable(f"no SimplifyRequest in {run_dir / method} (a method without one?)")
+    tasks = [suite.tasks[i] for i in indices]
+    return [t for t in tasks if t.goal is not None and t.instruction in requests], requests
+
+
+def _masses(req: SimplifyRequest) -> dict[str, float]:
+    """The true masses of the request's scene (what a mass choice is decided by)."""
+    try:
+        return {o.name: o.mass for o in load_scene(req.scene.scene).objects}
+    except UnknownSceneError:
+        return {}
 
 
 def _verdict(score: PlanScore) -> str:
@@ -93,9 +114,7 @@ def _score_all(
 ) -> list[dict[str, Any]]:
     out = []
     for task in tasks:
-        req = requests.get(task.instruction)
-        if req is None or task.goal is None:
-            continue
+        req = requests[task.instruction]
         got = plan_of(task, req)
         if got is None:
             continue
@@ -104,7 +123,7 @@ def _score_all(
         if error:
             entry.update(verdict="no answer", error=error)
         else:
-            score = score_plan(plan, req.scene, task.goal, instruction=task.instruction)
+            score = score_plan(plan, req.scene, task.goal, masses=_masses(req))
             entry.update(
                 verdict=_verdict(score),
                 moved_by_goal=list(score.moved_by_goal),
@@ -135,10 +154,15 @@ def _summary(entries: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def score_recorded(run_dir: str | Path, method: str = "triple-s") -> dict[str, Any]:
-    """Score the plans `method`'s episodes recorded, beside each episode's success."""
+    """Score the plans `method`'s episodes recorded (run 0, the first pass over the suite),
+    beside each episode's success."""
     run_dir = Path(run_dir)
-    tasks, requests, _ = _load(run_dir)
-    rows = {r.index: r for r in read_rows(run_dir / "results.jsonl") if r.method == method}
+    tasks, requests = _load(run_dir, method)
+    rows = {
+        r.index: r
+        for r in read_rows(run_dir / "results.jsonl")
+        if r.method == method and r.run == 0 and r.epoch == 0
+    }
 
     def recorded(task: BenchTask, _req: SimplifyRequest) -> tuple[list[str], str] | None:
         row = rows.get(task.index)
@@ -148,14 +172,17 @@ def score_recorded(run_dir: str | Path, method: str = "triple-s") -> dict[str, A
     for e in entries:
         e["success"] = rows[e["index"]].success
     fig = _summary(entries)
-    right = [e for e in entries if e["verdict"] == "right"]
     fig.update(
         run=str(run_dir),
         method=method,
         source="recorded",
         successes=sum(1 for e in entries if e["success"]),
-        right_and_failed=[e["index"] for e in right if not e["success"]],
-        wrong_and_succeeded=[e["index"] for e in entries if e["success"] and e not in right],
+        right_and_failed=[
+            e["index"] for e in entries if e["verdict"] == "right" and not e["success"]
+        ],
+        wrong_and_succeeded=[
+            e["index"] for e in entries if e["verdict"] != "right" and e["success"]
+        ],
     )
     return fig
 
@@ -165,13 +192,26 @@ def run_bench(
     cfg: ModelConfig,
     versions: Sequence[str],
     *,
+    method: str = "triple-s",
     limit: int = 0,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Ask `cfg`'s model again for every recorded request, once per template version."""
+    """Ask `cfg`'s model again for every request `method` recorded, once per template version.
+
+    Raises:
+        RunUnreadable: not a readable run, or a version the simplifier does not have.
+    """
+    from triplebus.agents.simplifier.prompt import PROMPT
+    from triplebus.llm import LLMConfigError
+
+    for version in versions:  # before any call: a typo would otherwise make every answer fail
+        try:
+            PROMPT.version_label(version)
+        except LLMConfigError as e:
+            raise RunUnreadable(f"simplifier prompt {version!r}: {e}") from e
     run_dir = Path(run_dir)
-    tasks, requests, _ = _load(run_dir)
-    tasks = [t for t in tasks if t.instruction in requests][: limit or None]
+    tasks, requests = _load(run_dir, method)
+    tasks = tasks[: limit or None]
     return {
         "run": str(run_dir),
         "model": cfg.model,
