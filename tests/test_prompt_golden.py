@@ -2,7 +2,7 @@
 
 Recorded logs replay by prompt content (the replay backend matches the rendered messages), so
 any change to what a role renders for the same request must be a new prompt version, never an
-edit of an existing one. `tests/data/prompt_golden.json` holds 30 requests (handcrafted ones
+edit of an existing one. `tests/data/prompt_golden.json` holds 31 requests (handcrafted ones
 with every prompt section, each solver version, and the requests of a demo run) with the
 messages, version label and answer schema they rendered to.
 """
@@ -51,5 +51,5 @@ def test_the_golden_file_covers_every_shipped_template() -> None:
         for t in resources.files(prompt.package).joinpath("prompts").iterdir()
         if t.name.startswith(f"{prompt.role}.") and t.name.endswith(".md")
     }
-    assert {("solver", "v2"), ("simplifier", "v3")} <= shipped and len(shipped) == 13
+    assert {("solver", "v2"), ("simplifier", "v3")} <= shipped and len(shipped) == 14
     assert shipped <= pairs

@@ -318,3 +318,35 @@ def test_v5_objects_take_only_the_scene_names_colours_and_shapes() -> None:
     jsonschema.validate({**ok, "objects": [], "tasks": ["Open the gripper."]}, empty)
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate({**ok, "tasks": ["Open the gripper."]}, empty)
+
+
+# --- v6: v5 with words from neither the benchmark nor the generator's vocabularies ---------
+
+
+def test_v6_examples_pass_v6_grammar_and_name_only_listed_or_measured_objects() -> None:
+    system, _ = PROMPT.render(requests()["simplifier"], version="v6")
+    lines = system.content.split("Examples (", 1)[1].splitlines()
+    names: list[str] = []
+    tasks = objects = by_mass = 0
+    for line in lines:
+        if line.startswith("Scene objects:"):
+            names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
+        if line.startswith('{"objects"'):
+            answer = json.loads(line)
+            jsonschema.validate(answer, _v3_schema(_coloured(names), "v6"))
+            assert parse_answer(line).tasks == answer["tasks"]
+            tasks, objects = tasks + len(answer["tasks"]), objects + len(answer["objects"])
+            by_mass += sum(1 for o in answer["objects"] if o["name"] == "by mass")
+            listed = {o["name"] for o in answer["objects"]}
+            measured = {
+                t.removeprefix("Measure the mass of ").rstrip(".")
+                for t in answer["tasks"]
+                if t.startswith("Measure the mass of ")
+            }
+            used = {n for t in answer["tasks"] for n in re.findall(r"\b\w+_(?:block|mug)\b", t)}
+            assert used <= listed | measured, line
+            names = []
+    assert (tasks, objects, by_mass) == (15, 12, 1)
+    # "by mass" is v6's alone
+    v5 = _v3_schema(_coloured(["red_block"]), "v5")["properties"]["objects"]["items"]
+    assert "by mass" not in v5["properties"]["name"]["enum"]

@@ -308,8 +308,10 @@ def test_the_simplifier_v3_grammar_keeps_smollm2_to_the_scene_names(
     assert schema is not None and _engine_accepts(python, model, schema)
     v4 = SIMPLIFIER_PROMPT.response_schema(requests[0], version="v4")  # its forms parse too
     assert v4 is not None and v4 != schema and _engine_accepts(python, model, v4)
-    v5 = SIMPLIFIER_PROMPT.response_schema(requests[0], version="v5")  # and v5's objects list
-    assert v5 is not None and "objects" in v5["properties"] and _engine_accepts(python, model, v5)
+    for version in ("v5", "v6"):  # and the objects list of v5 and v6
+        objects = SIMPLIFIER_PROMPT.response_schema(requests[0], version=version)
+        assert objects is not None and "objects" in objects["properties"]
+        assert _engine_accepts(python, model, objects), version
     escaped_dot = {"type": "string", "pattern": r"^Open the gripper\.$"}  # what v3 avoids
     assert not _engine_accepts(python, model, escaped_dot)  # the check above can fail
 

@@ -20,6 +20,11 @@ object the request speaks of: the request's own words, what they mean in the sce
 (`means`: one of the scene's colours or shapes, or "relation"), and the scene name. Qwen2.5-
 Coder-1.5B under v4 chose wrong names for words such as "the colour of a sunflower", whose
 meaning it knows when asked; writing the meaning first puts that knowledge before the choice.
+
+v6 is v5 with examples and rule words taken from neither the benchmark nor the task
+generator's vocabularies (v4 and v5 share "denim", "soot", "six-sided", "hover ... over" and
+more with the held-out one, so they must not be measured on held-out suites), and an entry
+"by mass" for an object chosen by a mass still to be measured.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ __all__ = ["PROMPT", "SCENE_NAMED_VERSIONS", "SimplifierAnswer", "parse_answer",
 
 _STRS = {"type": "array", "items": {"type": "string"}}
 
-SCENE_NAMED_VERSIONS = frozenset({"v3", "v4", "v5"})
+SCENE_NAMED_VERSIONS = frozenset({"v3", "v4", "v5", "v6"})
 """Template versions whose answer schema admits only the scene's names (`task_pattern`)."""
 
 # Written for llama.cpp's grammar as well as for regex engines: its converter copies a
@@ -59,8 +64,8 @@ def _alternatives(names: list[str]) -> str:
 
 
 def task_pattern(scene: SceneObservation, version: str = "v3") -> str:
-    """The regular expression (anchored) that every task of `version` (v3, v4 or v5, whose
-    forms are v4's) matches in this scene.
+    """The regular expression (anchored) that every task of `version` (v3, v4, or v5 and v6,
+    whose forms are v4's) matches in this scene.
 
     The forms are those the template of that version teaches; an object slot takes an exact
     scene name, or "the lightest/heaviest of A, B and C" over scene names where the choice
@@ -68,7 +73,10 @@ def task_pattern(scene: SceneObservation, version: str = "v3") -> str:
     plain letters, digits and underscores cannot be written in this grammar, so it is left out.
     """
     if version not in SCENE_NAMED_VERSIONS:
-        raise ValueError(f"simplifier {version} has no task grammar; those that do: v3, v4, v5")
+        raise ValueError(
+            f"simplifier {version} has no task grammar; those that do: "
+            + ", ".join(sorted(SCENE_NAMED_VERSIONS))
+        )
     d, r = _DISTANCE, _DIRECTION
     forms = [
         "Open the gripper",
@@ -106,16 +114,17 @@ def _schema_for(req: SimplifyRequest, version: str) -> dict[str, Any] | None:
     task = {"type": "string", "pattern": task_pattern(req.scene, version)}
     props: dict[str, Any] = {}
     names = sorted({o.name for o in req.scene.objects if _NAME.fullmatch(o.name)})
-    if version == "v5" and not names:
+    if version in ("v5", "v6") and not names:
         props["objects"] = {"type": "array", "maxItems": 0}  # a scene with no object
-    elif version == "v5":
+    elif version in ("v5", "v6"):
         terms = {o.color for o in req.scene.objects} | {o.shape for o in req.scene.objects}
         meanings = [*sorted(t for t in terms if t and _NAME.fullmatch(t)), "relation"]
         entry = strict_object(
             {
                 "words": {"type": "string", "maxLength": _WORDS_MAX},
                 "means": {"enum": meanings},
-                "name": {"enum": names},
+                # v6: an object chosen by a mass still to be measured has no name yet
+                "name": {"enum": [*names, "by mass"] if version == "v6" else names},
             }
         )
         props["objects"] = {"type": "array", "items": entry}
