@@ -29,7 +29,7 @@ def test_plans_are_scored_recorded_and_asked_again(
 
     # The rules planner's plans: the scorer and the episodes agree on every one of them.
     fig = score_recorded(run)
-    assert fig["tasks"] == 5 and fig["source"] == "recorded"
+    assert fig["tasks"] == 5 and fig["source"] == "recorded" and fig["skipped"] == []
     assert {e["index"]: e["verdict"] == "right" for e in fig["plans"]} == {
         i: r.success for i, r in rows.items()
     }

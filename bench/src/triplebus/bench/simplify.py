@@ -65,8 +65,11 @@ def read_simplify_requests(method_dir: Path) -> dict[str, SimplifyRequest]:
     return found
 
 
-def _load(run_dir: Path, method: str) -> tuple[list[BenchTask], dict[str, SimplifyRequest]]:
-    """The run's tasks that have a goal and a recorded request, and those requests."""
+def _load(
+    run_dir: Path, method: str
+) -> tuple[list[BenchTask], dict[str, SimplifyRequest], list[int]]:
+    """The run's tasks that have a goal and a recorded request, those requests, and the
+    indices of the run's tasks that have not (no goal, or not run yet)."""
     opts_path = run_dir / "options.json"
     try:
         opts = msgspec.json.decode(opts_path.read_bytes())
@@ -84,7 +87,8 @@ def _load(run_dir: Path, method: str) -> tuple[list[BenchTask], dict[str, Simpli
     if not requests:
         raise RunUnreadable(f"no SimplifyRequest in {run_dir / method} (a method without one?)")
     tasks = [suite.tasks[i] for i in indices]
-    return [t for t in tasks if t.goal is not None and t.instruction in requests], requests
+    ok = [t for t in tasks if t.goal is not None and t.instruction in requests]
+    return ok, requests, [t.index for t in tasks if t not in ok]
 
 
 def _masses(req: SimplifyRequest) -> dict[str, float]:
@@ -157,7 +161,7 @@ def score_recorded(run_dir: str | Path, method: str = "triple-s") -> dict[str, A
     """Score the plans `method`'s episodes recorded (run 0, the first pass over the suite),
     beside each episode's success."""
     run_dir = Path(run_dir)
-    tasks, requests = _load(run_dir, method)
+    tasks, requests, skipped = _load(run_dir, method)
     rows = {
         r.index: r
         for r in read_rows(run_dir / "results.jsonl")
@@ -173,6 +177,7 @@ def score_recorded(run_dir: str | Path, method: str = "triple-s") -> dict[str, A
         e["success"] = rows[e["index"]].success
     fig = _summary(entries)
     fig.update(
+        skipped=skipped + [t.index for t in tasks if t.index not in rows],
         run=str(run_dir),
         method=method,
         source="recorded",
@@ -210,10 +215,11 @@ def run_bench(
         except LLMConfigError as e:
             raise RunUnreadable(f"simplifier prompt {version!r}: {e}") from e
     run_dir = Path(run_dir)
-    tasks, requests = _load(run_dir, method)
+    tasks, requests, skipped = _load(run_dir, method)
     tasks = tasks[: limit or None]
     return {
         "run": str(run_dir),
+        "skipped": skipped,
         "model": cfg.model,
         "base_url": cfg.base_url,
         "source": "model",
@@ -302,6 +308,8 @@ def format_table(fig: dict[str, Any]) -> str:
             f"{fig['wrong_and_succeeded'] or '—'}"
         )
     )
+    if fig.get("skipped"):
+        head += f"\n(not scored, no goal or no recorded request: {fig['skipped']})"
     out = [head, "".ljust(width) + "".join(n.rjust(col) for n in names)]
     for label, get in rows:
         out.append(label.ljust(width) + "".join(str(get(v)).rjust(col) for v in vs))
