@@ -48,8 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from triplebus.policy.api import DIRECTIONS, OBJ_POSE_Z_OFFSET
-from triplebus.policy.scoring import Goal
-from triplebus.schemas import SceneObservation
+from triplebus.schemas import Goal, SceneObservation
 
 __all__ = [
     "MOVED_M",
@@ -197,7 +196,7 @@ def follow_plan(
     placed_by_plan = {
         _choose(s[1]["obj"], pos, masses) for s in steps if s is not None and "obj" in s[1]
     }
-    refs = {
+    refs: dict[str, np.ndarray] = {
         n: np.array(p, dtype=float)
         for n, p in (references or {}).items()
         if n not in placed_by_plan  # an object the plan moves stands where the plan put it

@@ -119,6 +119,8 @@ def _score_all(
     out = []
     for task in tasks:
         req = requests[task.instruction]
+        if task.goal is None:  # `_load` keeps only tasks with a goal
+            continue
         got = plan_of(task, req)
         if got is None:
             continue
@@ -288,9 +290,15 @@ def format_table(fig: dict[str, Any]) -> str:
         ("tasks", lambda v: v["tasks"]),
         ("plans right", lambda v: f"{v['right']} ({100 * v['right'] / max(v['tasks'], 1):.0f}%)"),
     ]
-    rows += [(f"  level {lv}", lambda v, lv=lv: "/".join(map(str, v["by_level"].get(lv, "-"))))
-             for lv in levels]  # fmt: skip
-    rows += [(f"  {k}", lambda v, k=k: v["verdicts"].get(k, 0)) for k in verdicts]
+
+    def level(lv: str) -> Callable[[dict[str, Any]], object]:
+        return lambda v: "/".join(map(str, v["by_level"].get(lv, "-")))
+
+    def verdict(k: str) -> Callable[[dict[str, Any]], object]:
+        return lambda v: v["verdicts"].get(k, 0)
+
+    rows += [(f"  level {lv}", level(lv)) for lv in levels]
+    rows += [(f"  {k}", verdict(k)) for k in verdicts]
     if fig["source"] == "model":
         rows += [
             ("prompt tokens (mean)", lambda v: f"{v['prompt_tokens_mean']:.0f}"),
