@@ -46,7 +46,7 @@ def test_a_stack_is_judged_against_the_goal_and_in_its_order() -> None:
                   "blue_block": (gx + 0.01, gy, Z + 0.08)})  # fmt: skip
     plan = ["Stack red_block on green_block.", "Stack blue_block on red_block."]
     s = score_plan(plan, _scene(), goal)
-    assert s.right and s.moved_by_goal == ("blue_block", "red_block") and s.gripper is None
+    assert s.right and s.moved_by_goal == ("blue_block", "red_block")
     # The same two stacks in the other order: blue goes where red stood, then red onto green.
     backwards = score_plan(plan[::-1], _scene(), goal)
     assert backwards.objects and not backwards.placements
@@ -92,9 +92,14 @@ def test_an_object_in_the_hand_moves_with_the_flange_until_it_is_let_go() -> Non
         ["Pick up red_block.", "Move the gripper 0.10 m left."], _scene(), right_of
     )
     assert carried.objects and not carried.placements
+    # Let go after the move: the direction decides.
+    for word, right in (("left", False), ("right", True)):
+        plan = ["Pick up red_block.", f"Move the gripper 0.10 m {word}.", "Open the gripper."]
+        assert score_plan(plan, _scene(), right_of).right is right, word
     # A pick-up alone brings the block home in the hand: right for a goal that has it lifted,
     # wrong for one that has it moved along the table.
-    assert score_plan(["Pick up green_block."], _scene(), _goal({"green_block": LIFTED})).right
+    lifted = _goal({"green_block": LIFTED}, state="close")
+    assert score_plan(["Pick up green_block."], _scene(), lifted).right
     slid = _goal({"green_block": (0.38, 0.28, Z)})  # 10 cm left of blue
     assert not score_plan(["Pick up green_block."], _scene(), slid).placements
     assert score_plan(["Place green_block 0.10 m left of blue_block."], _scene(), slid).right
@@ -118,10 +123,19 @@ def test_gripper_plans_are_judged_by_where_the_flange_ends_and_the_gripper_state
     assert score_plan(["Open the gripper."], _scene(), opened).right
     assert score_plan(["Close the gripper."], _scene(), opened).gripper is False
     assert score_plan([], _scene(), opened).gripper is False
+    # 5 cm short of the goal's flange is wrong (the benchmark's threshold is 5 cm of L1)
+    short = _goal({}, gripper=(HOME[0], HOME[1] + 0.15, HOME[2]), state="initial")
+    assert score_plan(["Move the gripper 0.15 m left."], _scene(), short).right
+    assert not score_plan(["Move the gripper 0.10 m left."], _scene(), short).right
+    # weighing lifts the object and leaves the flange 0.10 m above it, gripper initial
+    rx, ry, rz = START["red_block"]
+    weighed = follow_plan(["Measure the mass of red_block."], _scene())
+    assert weighed.flange == pytest.approx((rx, ry, rz - OBJ_POSE_Z_OFFSET + 0.10))
+    assert weighed.gripper == "initial"
 
 
 def test_a_mass_choice_is_decided_by_the_true_masses() -> None:
-    lifted = _goal({"green_block": LIFTED})
+    lifted = _goal({"green_block": LIFTED}, state="close")
     plan = ["Measure the mass of red_block.", "Measure the mass of green_block.",
             "Pick up the lightest of red_block and green_block."]  # fmt: skip
     light_green = {"red_block": 0.3, "green_block": 0.1, "blue_block": 0.2}
@@ -135,7 +149,7 @@ def test_a_mass_choice_is_decided_by_the_true_masses() -> None:
 
 
 def test_unknown_names_and_unreadable_tasks() -> None:
-    lifted = _goal({"green_block": LIFTED})
+    lifted = _goal({"green_block": LIFTED}, state="close")
     assert not score_plan(["Pick up apple_block."], _scene(), lifted).objects
     s = score_plan(["Pick up green_block.", "Dance a little."], _scene(), lifted)
     assert s.objects and not s.forms and not s.right

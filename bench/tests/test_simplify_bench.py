@@ -84,6 +84,6 @@ def test_plans_are_scored_recorded_and_asked_again(
             "--backend", "openai:m@http://127.0.0.1:9/v1"]  # fmt: skip
     assert triplebus(argv) == 2
     assert "simplifier prompt 'v9'" in capsys.readouterr().err
-    # a method whose episodes never simplified (the CFR-style baseline has no simplifier)
+    # a method the run did not run
     assert triplebus(["bench", "simplifier", str(run), "--method", "cfr"]) == 2
-    assert "no SimplifyRequest" in capsys.readouterr().err
+    assert "no episodes of method 'cfr'" in capsys.readouterr().err

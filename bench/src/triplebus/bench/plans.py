@@ -11,6 +11,8 @@ follows a plan's effect on the scene step by step, from the scene the simplifier
   flange until "Open the gripper." drops it below the flange, or a placement puts it down;
 - a placement puts the object where its words say, relative to its reference (horizontally:
   it drops onto whatever is below), and leaves the gripper open above it;
+- weighing an object ("Measure the mass of A.") leaves the flange 0.10 m above it and the
+  gripper in its initial state, as the simulator's `get_obj_mass` does;
 - a plan that moves an object ends at home, as the solver's conventions end such a program
   (`pri.reset_robot()`; so do 167 of the 170 LDIP1 reference programs that grab an object),
   unless it already does.
@@ -20,8 +22,9 @@ follows a plan's effect on the scene step by step, from the scene the simplifier
 - **objects**: the plan moves exactly the objects the goal moved (more than 5 cm);
 - **placements**: each of them ends within 7 cm of where the goal has it: horizontally for
   an object put down (it drops), in 3-D for one still in the hand;
-- **gripper** (only where the goal moves no object): the flange ends within 7 cm of the
-  goal's flange position and the gripper in the goal's state (open, closed, initial);
+- **gripper**: the gripper ends in the goal's state (open, closed, initial) and, where the
+  goal moves no object, the flange within 3 cm of the goal's flange position (a move off by
+  5 cm fails the benchmark);
 - **right** = all of these that apply, and every task in a known form.
 
 So a change of the simplifier's prompt or model can be measured on the simplify stage alone,
@@ -51,6 +54,7 @@ from triplebus.policy.api import DIRECTIONS, OBJ_POSE_Z_OFFSET
 from triplebus.schemas import Goal, SceneObservation
 
 __all__ = [
+    "FLANGE_M",
     "MOVED_M",
     "PLACED_M",
     "FollowedPlan",
@@ -64,11 +68,14 @@ MOVED_M = 0.05
 """An object the goal has more than this far from where it started was moved (a stack placed
 beside an object can push it a few centimetres: that is not a move the plan has to make)."""
 PLACED_M = 0.07
-"""An object ends right within this distance of its goal position (horizontally if put down,
-in 3-D if held); a flange within this distance (3-D) of the goal's flange is right. Blocks
-dropped into a mug one after another push each other: in LDIP1 #198 the reference program
-leaves the first block 6.2 cm off the mug's centre. A wrong reference or direction is 10 cm
-or more off: the scenes' objects stand farther apart than that."""
+"""An object ends right within this distance of its goal position: horizontally if put down,
+in 3-D if still held. Looser than the benchmark's 5 cm of summed error, because the goal
+holds what physics made of the placement: blocks dropped into a mug push each other (LDIP1
+#198 leaves the first 6.2 cm off the mug's centre), a three-block stack slides and may
+topple its base (#116). The price: a distance off by less than 7 cm passes, and so does a
+stack built in the wrong order on the base the goal has (heights are not compared)."""
+FLANGE_M = 0.03
+"""The flange ends right within this distance (3-D) of the goal's flange position."""
 
 _NAME = r"[A-Za-z0-9_]+"
 _SLOT = rf"(?:the (?:lightest|heaviest) of {_NAME}(?:, {_NAME})* and {_NAME}|{_NAME})"
@@ -87,7 +94,8 @@ _FORMS: list[tuple[str, re.Pattern[str]]] = [
     for kind, pattern in [
         ("open", r"Open the gripper"),
         ("close", r"Close the gripper"),
-        ("none", r"(?:Measure the mass of \S+|Say: .*)"),
+        ("measure", rf"Measure the mass of (?P<obj>{_NAME})"),
+        ("none", r"Say: .*"),
         ("reset", r"Reset the robot to its home pose"),
         ("grip_at", rf"Move the gripper (?:to )?{_D} m {_DIR} of (?P<ref>{_SLOT})"),
         ("grip_at", rf"Move the gripper (?:to )?{_D} m (?P<dir>above|over|below) (?P<ref>{_SLOT})"),
@@ -117,19 +125,20 @@ class FollowedPlan:
 
 @dataclass(frozen=True)
 class PlanScore:
-    """`score_plan`'s verdict. `gripper` is None where the goal moved an object (the flange's
-    last pose is then the solver's convention, not the plan's)."""
+    """`score_plan`'s verdict. `gripper`: the gripper's state, and where the goal moves no
+    object the flange's position too (otherwise that is the solver's convention, not the
+    plan's)."""
 
     objects: bool
     placements: bool
-    gripper: bool | None
+    gripper: bool
     forms: bool
     moved_by_goal: tuple[str, ...]
     moved_by_plan: tuple[str, ...]
 
     @property
     def right(self) -> bool:
-        return self.objects and self.placements and self.gripper is not False and self.forms
+        return self.objects and self.placements and self.gripper and self.forms
 
 
 # The rules planner's spellings of the same directions, rewritten before the forms are tried.
@@ -205,13 +214,15 @@ def follow_plan(
     def at(name: str) -> np.ndarray:
         return refs.get(name, pos[name])
 
+    start_z = {o.name: float(o.position[2]) for o in scene.objects}
+
     def move_flange(to: np.ndarray) -> None:
         out.flange = to
         if out.held:
             pos[out.held] = to + _GRIP
 
-    def put(name: str, xy: np.ndarray) -> None:
-        pos[name] = np.array([xy[0], xy[1], pos[name][2]])
+    def put(name: str, xy: np.ndarray) -> None:  # heights are not followed (see PLACED_M)
+        pos[name] = np.array([xy[0], xy[1], start_z[name]])
         out.moved.add(name)
         out.held = ""
         out.flange = pos[name] - _GRIP
@@ -225,9 +236,13 @@ def follow_plan(
         offset = float(g["d"]) * np.array(DIRECTIONS[word]) if word else np.zeros(3)
         if kind == "open":
             if out.held:  # it drops below the flange onto whatever is there
-                pos[out.held] = np.array([*out.flange[:2], pos[out.held][2]])
-                out.held = ""
+                put(out.held, out.flange[:2])
             out.gripper = "open"
+        elif kind == "measure" and (name := resolve(g["obj"])):
+            # `get_obj_mass` weighs by lifting: it leaves the flange 0.10 m above the object
+            # with the gripper back in its initial state
+            move_flange(pos[name] - _GRIP + np.array([0.0, 0.0, 0.10]))
+            out.gripper = "initial"
         elif kind == "close":
             out.gripper = "close"
         elif kind == "reset":
@@ -282,15 +297,16 @@ def score_plan(
 
     def lands(name: str) -> bool:
         where, target = plan.positions[name], np.array(goal.objects[name])
-        if name != plan.held:
+        if name != plan.held:  # put down: horizontally (see PLACED_M)
             where, target = where[:2], target[:2]
         return float(np.linalg.norm(where - target)) <= PLACED_M
 
     placements = objects and all(lands(n) for n in plan.moved)
-    gripper = None
-    if not moved:
-        gap = float(np.linalg.norm(plan.flange - np.array(goal.gripper_pos)))
-        gripper = gap <= PLACED_M and plan.gripper == goal.gripper_state
+    gripper = plan.gripper == goal.gripper_state  # the benchmark scores the state always
+    if not moved:  # and the flange's position is the plan's only where no object moves
+        gripper = gripper and (
+            float(np.linalg.norm(plan.flange - np.array(goal.gripper_pos))) <= FLANGE_M
+        )
     return PlanScore(
         objects=objects,
         placements=placements,

@@ -83,6 +83,8 @@ def _load(
     if now != digest:  # the goals on record are another file's: never re-ground silently
         raise RunUnreadable(f"the run's task file {file} has changed since the run")
     suite = load_suite(file, cache_dir=run_dir, only=indices, workers=1)
+    if not (run_dir / method).is_dir():
+        raise RunUnreadable(f"the run has no episodes of method {method!r} ({run_dir / method})")
     requests = read_simplify_requests(run_dir / method)
     if not requests:
         raise RunUnreadable(f"no SimplifyRequest in {run_dir / method} (a method without one?)")
