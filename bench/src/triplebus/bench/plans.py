@@ -236,7 +236,9 @@ def follow_plan(
         offset = float(g["d"]) * np.array(DIRECTIONS[word]) if word else np.zeros(3)
         if kind == "open":
             if out.held:  # it drops below the flange onto whatever is there
-                put(out.held, out.flange[:2])
+                flange = out.flange
+                put(out.held, flange[:2])
+                out.flange = flange  # the flange stays where it opened
             out.gripper = "open"
         elif kind == "measure" and (name := resolve(g["obj"])):
             # `get_obj_mass` weighs by lifting: it leaves the flange 0.10 m above the object
