@@ -138,19 +138,27 @@ def _matches(task: str, s: SceneObservation, version: str = "v3") -> bool:
 @pytest.mark.parametrize(("version", "tasks"), [("v3", 10), ("v4", 12)])
 def test_examples_use_only_the_forms_and_names_the_schema_admits(version: str, tasks: int) -> None:
     """Each worked example, in a scene of the objects it names, passes its own grammar."""
-    system, _ = PROMPT.render(requests()["simplifier"], version=version)
-    lines = system.content.split("Examples (", 1)[1].splitlines()
-    names: list[str] = []
     checked = 0
-    for line in lines:
+    for names, line in _worked_examples(version):
+        answer = json.loads(line)
+        jsonschema.validate(answer, _v3_schema(_scene_of(names), version))
+        checked += len(answer["tasks"])
+    assert checked == tasks
+
+
+def _worked_examples(version: str) -> list[tuple[list[str], str]]:
+    """Each worked example's answer line, with the scene names its example lists (none for a
+    gripper move: each example names its own scene)."""
+    system, _ = PROMPT.render(requests()["simplifier"], version=version)
+    out: list[tuple[list[str], str]] = []
+    names: list[str] = []
+    for line in system.content.split("Examples (", 1)[1].splitlines():
         if line.startswith("Scene objects:"):
             names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
-        if line.startswith('{"tasks"'):
-            answer = json.loads(line)
-            jsonschema.validate(answer, _v3_schema(_scene_of(names), version))
-            checked += len(answer["tasks"])
-            names = []  # each example names its own scene (or none: gripper moves)
-    assert checked == tasks
+        if line.startswith('{"'):
+            out.append((names, line))
+            names = []
+    return out
 
 
 def _v3_schema(s: SceneObservation, version: str = "v3") -> dict[str, object]:
@@ -277,23 +285,16 @@ def _coloured(names: list[str]) -> SceneObservation:
 
 
 def test_v5_examples_pass_v5_grammar_and_say_what_each_object_means() -> None:
-    system, _ = PROMPT.render(requests()["simplifier"], version="v5")
-    lines = system.content.split("Examples (", 1)[1].splitlines()
-    names: list[str] = []
     tasks = objects = 0
-    for line in lines:
-        if line.startswith("Scene objects:"):
-            names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
-        if line.startswith('{"objects"'):
-            answer = json.loads(line)
-            jsonschema.validate(answer, _v3_schema(_coloured(names), "v5"))
-            assert parse_answer(line).tasks == answer["tasks"]  # the objects are the model's
-            tasks, objects = tasks + len(answer["tasks"]), objects + len(answer["objects"])
-            # every name a task uses is one the objects list gave first
-            listed = {o["name"] for o in answer["objects"]}
-            used = {n for t in answer["tasks"] for n in re.findall(r"\b\w+_(?:block|mug)\b", t)}
-            assert used <= listed, line
-            names = []
+    for names, line in _worked_examples("v5"):
+        answer = json.loads(line)
+        jsonschema.validate(answer, _v3_schema(_coloured(names), "v5"))
+        assert parse_answer(line).tasks == answer["tasks"]  # the objects are the model's
+        tasks, objects = tasks + len(answer["tasks"]), objects + len(answer["objects"])
+        # every name a task uses is one the objects list gave first
+        listed = {o["name"] for o in answer["objects"]}
+        used = {n for t in answer["tasks"] for n in re.findall(r"\b\w+_(?:block|mug)\b", t)}
+        assert used <= listed, line
     assert (tasks, objects) == (12, 11)
 
 
@@ -324,28 +325,21 @@ def test_v5_objects_take_only_the_scene_names_colours_and_shapes() -> None:
 
 
 def test_v6_examples_pass_v6_grammar_and_name_only_listed_or_measured_objects() -> None:
-    system, _ = PROMPT.render(requests()["simplifier"], version="v6")
-    lines = system.content.split("Examples (", 1)[1].splitlines()
-    names: list[str] = []
     tasks = objects = by_mass = 0
-    for line in lines:
-        if line.startswith("Scene objects:"):
-            names = re.findall(r"\b([a-z]+_(?:block|mug))\b", line.split("Request:")[0])
-        if line.startswith('{"objects"'):
-            answer = json.loads(line)
-            jsonschema.validate(answer, _v3_schema(_coloured(names), "v6"))
-            assert parse_answer(line).tasks == answer["tasks"]
-            tasks, objects = tasks + len(answer["tasks"]), objects + len(answer["objects"])
-            by_mass += sum(1 for o in answer["objects"] if o["name"] == "by mass")
-            listed = {o["name"] for o in answer["objects"]}
-            measured = {
-                t.removeprefix("Measure the mass of ").rstrip(".")
-                for t in answer["tasks"]
-                if t.startswith("Measure the mass of ")
-            }
-            used = {n for t in answer["tasks"] for n in re.findall(r"\b\w+_(?:block|mug)\b", t)}
-            assert used <= listed | measured, line
-            names = []
+    for names, line in _worked_examples("v6"):
+        answer = json.loads(line)
+        jsonschema.validate(answer, _v3_schema(_coloured(names), "v6"))
+        assert parse_answer(line).tasks == answer["tasks"]
+        tasks, objects = tasks + len(answer["tasks"]), objects + len(answer["objects"])
+        by_mass += sum(1 for o in answer["objects"] if o["name"] == "by mass")
+        listed = {o["name"] for o in answer["objects"]}
+        measured = {
+            t.removeprefix("Measure the mass of ").rstrip(".")
+            for t in answer["tasks"]
+            if t.startswith("Measure the mass of ")
+        }
+        used = {n for t in answer["tasks"] for n in re.findall(r"\b\w+_(?:block|mug)\b", t)}
+        assert used <= listed | measured, line
     assert (tasks, objects, by_mass) == (15, 12, 1)
     # "by mass" is v6's alone
     v5 = _v3_schema(_coloured(["red_block"]), "v5")["properties"]["objects"]["items"]
