@@ -16,11 +16,13 @@ the goal, so:
 
 from __future__ import annotations
 
+import functools
 import statistics
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import msgspec
@@ -93,12 +95,13 @@ def _load(
     return ok, requests, [t.index for t in tasks if t not in ok]
 
 
-def _masses(req: SimplifyRequest) -> dict[str, float]:
-    """The true masses of the request's scene (what a mass choice is decided by)."""
+@functools.cache  # read once per scene, not once per plan scored
+def _masses(scene: str) -> Mapping[str, float]:
+    """The true masses of a scene's objects (what a mass choice is decided by)."""
     try:
-        return {o.name: o.mass for o in load_scene(req.scene.scene).objects}
+        return MappingProxyType({o.name: o.mass for o in load_scene(scene).objects})
     except UnknownSceneError:
-        return {}
+        return MappingProxyType({})
 
 
 def _verdict(score: PlanScore) -> str:
@@ -131,7 +134,7 @@ def _score_all(
         if error:
             entry.update(verdict="no answer", error=error)
         else:
-            score = score_plan(plan, req.scene, task.goal, masses=_masses(req))
+            score = score_plan(plan, req.scene, task.goal, masses=_masses(req.scene.scene))
             entry.update(
                 verdict=_verdict(score),
                 moved_by_goal=list(score.moved_by_goal),
