@@ -397,3 +397,14 @@ def test_a_key_goes_only_to_the_endpoints_it_is_bound_to(
 )
 def test_endpoint_listed(url: str, listed: list[str], expected: bool) -> None:
     assert endpoint_listed(url, listed) is expected
+
+
+def test_openai_endpoint_reads_only_the_full_spec() -> None:
+    from triplebus.llm import openai_endpoint
+
+    assert openai_endpoint("openai:qwen@http://127.0.0.1:8077/v1") == (
+        "qwen",
+        "http://127.0.0.1:8077/v1",
+    )
+    for spec in ("openai:qwen", "openai:@http://127.0.0.1:1/v1", "rules", "replay:x@y", ""):
+        assert openai_endpoint(spec) is None, spec

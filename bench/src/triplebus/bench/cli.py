@@ -461,17 +461,18 @@ def _simplifier(args: argparse.Namespace) -> int:
         run_bench,
         score_recorded,
     )
+    from triplebus.llm import openai_endpoint
     from triplebus.schemas import ModelConfig
 
     try:
         if args.backend is None:
             fig = score_recorded(args.run, args.method)
         else:
-            kind, _, rest = args.backend.partition(":")
-            model, _, url = rest.partition("@")
-            if kind != "openai" or not model or not url:
+            endpoint = openai_endpoint(args.backend)
+            if endpoint is None:
                 print(f"--backend {args.backend!r}: expected openai:MODEL@URL", file=sys.stderr)
                 return 2
+            model, url = endpoint
             cfg = ModelConfig(
                 backend="openai", model=model, base_url=url, max_tokens=args.max_tokens,
                 timeout_s=args.timeout, retries=0, json_schema=args.json_schema != "off",

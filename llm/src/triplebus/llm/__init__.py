@@ -30,7 +30,7 @@ from triplebus.llm._errors import (
     ReplayedError,
     ReplayMiss,
 )
-from triplebus.llm._factory import make_backend
+from triplebus.llm._factory import make_backend, openai_endpoint
 from triplebus.llm._openai import DEFAULT_BASE_URL, OpenAIBackend, RetryPolicy
 from triplebus.llm._replay import ReplayBackend, prompt_digest, read_exchanges
 from triplebus.llm._rules import RulesBackend, RulesBackendError
@@ -75,6 +75,7 @@ __all__ = [
     "endpoint_listed",
     "load_env_file",
     "make_backend",
+    "openai_endpoint",
     "prompt_digest",
     "read_exchanges",
     "resolve_api_key",

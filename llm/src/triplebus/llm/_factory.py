@@ -10,7 +10,15 @@ from triplebus.llm._secrets import LLMSecrets
 from triplebus.llm._types import LLMBackend
 from triplebus.schemas import ModelConfig
 
-__all__ = ["make_backend"]
+__all__ = ["make_backend", "openai_endpoint"]
+
+
+def openai_endpoint(spec: str) -> tuple[str, str] | None:
+    """`openai:MODEL@URL` -> (MODEL, URL); None for any other form (the command line tools
+    that take such a spec say so in their own words)."""
+    kind, _, rest = spec.partition(":")
+    model, _, url = rest.partition("@")
+    return (model, url) if kind == "openai" and model and url else None
 
 
 def make_backend(cfg: ModelConfig, *, secrets: LLMSecrets | None = None) -> LLMBackend:

@@ -48,12 +48,13 @@ def register_bench(bench_subparsers: Any) -> None:
 
 def _cmd(args: argparse.Namespace) -> int:
     from triplebus.agents.solver._bench import DEFAULT_STOP, LogUnreadable, format_table, run_bench
+    from triplebus.llm import openai_endpoint
 
-    kind, _, rest = args.backend.partition(":")
-    model, _, url = rest.partition("@")
-    if kind != "openai" or not model or not url:
+    endpoint = openai_endpoint(args.backend)
+    if endpoint is None:
         print(f"--backend {args.backend!r}: expected openai:MODEL@URL", file=sys.stderr)
         return 2
+    model, url = endpoint
     cfg = ModelConfig(
         backend="openai",
         model=model,
